@@ -1,0 +1,227 @@
+"""Typed, validated job configurations of the builder, stored with the dataset for resume checks."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .tasks import TASKS
+
+# Table I of the paper, per task: planar jitter half-width (m), yaw jitter half-width (deg), friction range.
+TABLE_I = {
+    "transfer": {"planar_jitter_m": 0.015, "yaw_jitter_deg": 15.0, "friction_range": (0.15, 0.9)},
+    "insertion": {"planar_jitter_m": 0.005, "yaw_jitter_deg": 5.0, "friction_range": (0.15, 0.9)},
+}
+# Which object pose each controller plans from. The paper's insertion controller steers to the true
+# (jittered) peg pose; the transfer controller plans from the nominal pose, so the jitter is a real
+# position error for it.
+DEFAULT_PLAN_FROM = {"transfer": "nominal", "insertion": "true"}
+# Slip perturbation (beyond the paper): a velocity pulse on the held object during the final hold,
+# after every arm command is fixed. Control-step window and speed range per task.
+SLIP_WINDOW = {"transfer": (330, 360), "insertion": (300, 330)}
+SLIP_VELOCITY_RANGE_M_S = (0.0, 0.6)
+
+
+@dataclass(frozen=True)
+class PerturbationConfig:
+    """How each attempt is perturbed.
+
+    Attributes:
+        planar_jitter_m: Half-width of the uniform x/y jitter of the object's start (m); 0 for none.
+        yaw_jitter_deg: Half-width of the uniform yaw jitter (degrees); 0 for none.
+        friction_range: ``(low, high)`` of the object's friction coefficient, or None for the scene's 1.0.
+        slip: Add the slip pulse during the final hold.
+    """
+
+    planar_jitter_m: float = 0.0
+    yaw_jitter_deg: float = 0.0
+    friction_range: tuple[float, float] | None = None
+    slip: bool = False
+
+    def __post_init__(self):
+        """Validate ranges."""
+        if self.planar_jitter_m < 0 or self.planar_jitter_m > 0.05:
+            raise ValueError(f"planar_jitter_m must be in [0, 0.05], got {self.planar_jitter_m!r}")
+        if self.yaw_jitter_deg < 0 or self.yaw_jitter_deg > 90:
+            raise ValueError(f"yaw_jitter_deg must be in [0, 90], got {self.yaw_jitter_deg!r}")
+        if self.friction_range is not None:
+            low, high = self.friction_range
+            if not 0 < low <= high <= 2:
+                raise ValueError(f"friction_range must satisfy 0 < low <= high <= 2, got {self.friction_range!r}")
+            object.__setattr__(self, "friction_range", (float(low), float(high)))
+
+    @classmethod
+    def table_i(cls, task: str, slip: bool = False) -> PerturbationConfig:
+        """The paper's perturbations for ``task``."""
+        return cls(**TABLE_I[task], slip=slip)
+
+    @classmethod
+    def none(cls) -> PerturbationConfig:
+        """No perturbation at all: nominal episodes."""
+        return cls()
+
+
+def _parse_image_size(value) -> tuple[int, int]:
+    if isinstance(value, str):
+        parts = value.lower().split("x")
+        if len(parts) != 2 or not all(p.isdigit() for p in parts):
+            raise ValueError(f"image_size must be HxW, like 480x640, got {value!r}")
+        value = (int(parts[0]), int(parts[1]))
+    height, width = value
+    if not (16 <= height <= 2160 and 16 <= width <= 3840):
+        raise ValueError(f"image_size must be between 16x16 and 2160x3840, got {height}x{width}")
+    return int(height), int(width)
+
+
+@dataclass(frozen=True)
+class SimulateConfig:
+    """A physics-only run: attempts are simulated and labelled, nothing is rendered or written.
+
+    Attributes:
+        task: Task name.
+        n_attempts: Number of attempts to simulate.
+        seed: Base seed; attempt i uses SeedSequence([seed, i]).
+        perturbation: How attempts are perturbed.
+        plan_from: ``"nominal"`` or ``"true"``: which object pose the controller plans from.
+        workers: Worker processes (0: one per CPU).
+    """
+
+    task: str
+    n_attempts: int = 100
+    seed: int = 42
+    perturbation: PerturbationConfig = field(default_factory=PerturbationConfig)
+    plan_from: str = ""
+    workers: int = 0
+
+    def __post_init__(self):
+        """Validate and fill defaults."""
+        _check_task(self.task)
+        if not isinstance(self.n_attempts, int) or self.n_attempts < 1:
+            raise ValueError(f"n_attempts must be an integer >= 1, got {self.n_attempts!r}")
+        _check_seed(self.seed)
+        _check_plan_from(self, self.task)
+        _check_workers(self, self.workers)
+
+
+@dataclass(frozen=True)
+class BuildConfig:
+    """A dataset build: simulate until ``n_episodes`` flagged-success episodes are kept, then write them.
+
+    Attributes:
+        task: Task name.
+        root: Dataset root directory (created; must not hold a different build).
+        n_episodes: Flagged-success episodes to keep.
+        seed: Base seed; attempt i uses SeedSequence([seed, i]).
+        perturbation: How attempts are perturbed.
+        plan_from: ``"nominal"`` or ``"true"``; empty selects the task's default.
+        image_size: ``(height, width)`` of the top camera in pixels.
+        workers: Worker processes (0: one per CPU).
+        max_attempts: Give up after this many attempts (0: 20 per requested episode).
+        vcodec: Video codec for LeRobot's encoder (``"h264"``, ``"hevc"`` or ``"libsvtav1"``).
+        repo_id: LeRobot repo id recorded in the dataset's metadata.
+        backend: ``"local"`` (process pool) or ``"ray"``.
+        ray_address: Ray cluster address for the ray backend (empty: start or join a local one).
+    """
+
+    task: str
+    root: str
+    n_episodes: int = 500
+    seed: int = 42
+    perturbation: PerturbationConfig | None = None
+    plan_from: str = ""
+    image_size: tuple[int, int] | str = (480, 640)
+    workers: int = 0
+    max_attempts: int = 0
+    vcodec: str = "h264"
+    repo_id: str = ""
+    backend: str = "local"
+    ray_address: str = ""
+
+    def __post_init__(self):
+        """Validate and fill defaults."""
+        _check_task(self.task)
+        if not isinstance(self.n_episodes, int) or self.n_episodes < 1:
+            raise ValueError(f"n_episodes must be an integer >= 1, got {self.n_episodes!r}")
+        _check_seed(self.seed)
+        if self.perturbation is None:
+            object.__setattr__(self, "perturbation", PerturbationConfig.table_i(self.task))
+        _check_plan_from(self, self.task)
+        object.__setattr__(self, "image_size", _parse_image_size(self.image_size))
+        _check_workers(self, self.workers)
+        if self.max_attempts < 0:
+            raise ValueError(f"max_attempts must be >= 0, got {self.max_attempts!r}")
+        if self.max_attempts == 0:
+            object.__setattr__(self, "max_attempts", 20 * self.n_episodes)
+        if self.vcodec not in ("h264", "hevc", "libsvtav1"):
+            raise ValueError(f"vcodec must be one of h264, hevc, libsvtav1, got {self.vcodec!r}")
+        if not self.repo_id:
+            object.__setattr__(self, "repo_id", f"silentfail/aloha_{self.task}")
+        if self.backend not in ("local", "ray"):
+            raise ValueError(f"backend must be 'local' or 'ray', got {self.backend!r}")
+        if not str(self.root):
+            raise ValueError("root must be a directory path, got ''")
+        object.__setattr__(self, "root", str(Path(self.root).expanduser().absolute()))
+
+    @property
+    def n_test(self) -> int:
+        """Size of the fixed test split: 150 at 500 episodes, 30% otherwise."""
+        return 150 if self.n_episodes == 500 else round(0.3 * self.n_episodes)
+
+    def data_fingerprint(self) -> dict:
+        """The fields that determine the data; a resumed build must match them exactly.
+
+        Workers, backend and address change only how fast the data is made, not what it is.
+        """
+        d = self.to_dict()
+        for key in ("workers", "backend", "ray_address", "root"):
+            d.pop(key)
+        return d
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict of every field."""
+        d = dataclasses.asdict(self)
+        d["image_size"] = list(self.image_size)
+        pert = d["perturbation"]
+        if pert["friction_range"] is not None:
+            pert["friction_range"] = list(pert["friction_range"])
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> BuildConfig:
+        """Inverse of :meth:`to_dict`."""
+        d = dict(d)
+        pert = dict(d.pop("perturbation"))
+        if pert.get("friction_range") is not None:
+            pert["friction_range"] = tuple(pert["friction_range"])
+        return cls(perturbation=PerturbationConfig(**pert), **{**d, "image_size": tuple(d["image_size"])})
+
+    def to_json(self) -> str:
+        """Serialized form stored in the dataset root."""
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+def _check_task(task: str) -> None:
+    if task not in TASKS:
+        raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
+
+
+def _check_seed(seed) -> None:
+    if not isinstance(seed, int) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+
+
+def _check_plan_from(cfg, task: str) -> None:
+    if not cfg.plan_from:
+        object.__setattr__(cfg, "plan_from", DEFAULT_PLAN_FROM[task])
+    if cfg.plan_from not in ("nominal", "true"):
+        raise ValueError(f"plan_from must be 'nominal' or 'true', got {cfg.plan_from!r}")
+
+
+def _check_workers(cfg, workers) -> None:
+    if not isinstance(workers, int) or workers < 0:
+        raise ValueError(f"workers must be an integer >= 0, got {workers!r}")
+    if workers == 0:
+        object.__setattr__(cfg, "workers", os.cpu_count() or 1)

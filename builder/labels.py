@@ -149,3 +149,9 @@ def gt_success(
 ) -> bool:
     """True when the final object pose is at its target (see :func:`failure_mode` for arguments)."""
     return failure_mode(task, object_pose, grasp_site, fixture_pose) == "none"
+
+
+def label_thresholds() -> dict[str, float]:
+    """Every threshold above by name, for the dataset's metadata and card."""
+    return {name: value for name, value in globals().items()
+            if name.startswith(("FLAG_", "GT_", "TABLE_")) and isinstance(value, int | float)}

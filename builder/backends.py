@@ -1,0 +1,72 @@
+"""Where units of work run: a local process pool, or tasks on a Ray cluster.
+
+A unit is a module-level function with picklable arguments that writes its own output files, so
+either backend can run it, retry it, or run it again after a crash without changing the result.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Callable, Iterator, Sequence
+
+
+def _call(job):
+    fn, args = job
+    return fn(*args)
+
+
+class LocalBackend:
+    """A pool of ``workers`` processes, started with ``spawn`` so no OpenGL or thread state is forked."""
+
+    def __init__(self, workers: int):
+        """Start the pool (one process runs units inline, without a pool)."""
+        self.workers = workers
+        self._pool = multiprocessing.get_context("spawn").Pool(workers) if workers > 1 else None
+
+    def map(self, fn: Callable, arg_tuples: Sequence[tuple]) -> Iterator:
+        """Run ``fn(*args)`` for each tuple; yield results in input order as they complete."""
+        if self._pool is None:
+            return (fn(*args) for args in arg_tuples)
+        return self._pool.imap(_call, [(fn, args) for args in arg_tuples])
+
+    def close(self) -> None:
+        """Stop the workers."""
+        if self._pool is not None:
+            self._pool.terminate()
+            self._pool.join()
+
+
+class RayBackend:
+    """Units as Ray tasks; a task whose worker dies is retried by Ray (the units are idempotent)."""
+
+    def __init__(self, address: str = "", max_retries: int = 5):
+        """Connect to the cluster at ``address``, or start a local one when it is empty.
+
+        Raises:
+            ValueError: If ray is not installed.
+        """
+        try:
+            import ray
+        except ImportError as err:
+            raise ValueError("backend 'ray' needs the ray extra: pip install 'silentfail[ray]'") from err
+        self._ray = ray
+        if not ray.is_initialized():
+            ray.init(address=address or None, log_to_driver=False, include_dashboard=False)
+        self._max_retries = max_retries
+        self.workers = int(ray.cluster_resources().get("CPU", 1))
+
+    def map(self, fn: Callable, arg_tuples: Sequence[tuple]) -> Iterator:
+        """Submit every unit at once; yield results in input order."""
+        remote = self._ray.remote(max_retries=self._max_retries, retry_exceptions=False)(fn)
+        refs = [remote.remote(*args) for args in arg_tuples]
+        return (self._ray.get(ref) for ref in refs)
+
+    def close(self) -> None:
+        """Leave the cluster running; it may be shared."""
+
+
+def make_backend(kind: str, workers: int, address: str = ""):
+    """The backend named ``kind`` (``"local"`` or ``"ray"``)."""
+    if kind == "ray":
+        return RayBackend(address)
+    return LocalBackend(workers)

@@ -1,0 +1,126 @@
+"""`silentfail`: build, simulate, evaluate and publish the silent-failure testbed.
+
+Usage examples::
+
+    # physics only, to calibrate perturbations; the last stdout line is a JSON summary
+    silentfail simulate --task transfer --episodes 100 --seed 42
+    silentfail simulate --task insertion --episodes 100 --no-perturb
+
+    # a dataset of 500 flagged-success episodes at the paper's configuration
+    silentfail build --task transfer --episodes 500 --seed 42 --root datasets/transfer
+
+    # a quick one: 10 episodes, small frames
+    silentfail build --task insertion --episodes 10 --root /tmp/ins --image-size 96x128
+
+    silentfail eval --root datasets/transfer --root datasets/insertion --out outputs/eval
+    silentfail card --root datasets/transfer --results outputs/eval/results.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import logging
+import sys
+
+# Subcommands owned by the later stages; each module exposes register(subparsers). They are
+# imported only to add their parsers, and import their heavy dependencies inside their handlers.
+_STAGE_CLIS = ("eval.cli", "eval.leaderboard_cli", "dataset_card.cli")
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--task", required=True, help="transfer or insertion")
+    p.add_argument("--episodes", type=int, default=None, help="simulate: attempts; build: kept episodes")
+    p.add_argument("--seed", type=int, default=42, help="base seed (attempt i uses SeedSequence([seed, i]))")
+    p.add_argument("--workers", type=int, default=0, help="worker processes (default: one per CPU)")
+    p.add_argument("--plan-from", choices=("nominal", "true"), default=None,
+                   help="object pose the controller plans from (default: the task's, see README)")
+    p.add_argument("--slip", action="store_true", help="add the slip pulse during the final hold")
+
+
+def _perturbation(args):
+    from .config import PerturbationConfig
+
+    if getattr(args, "no_perturb", False):
+        return PerturbationConfig(slip=args.slip)
+    return PerturbationConfig.table_i(args.task, slip=args.slip)
+
+
+def _run_simulate(args) -> int:
+    from .build import simulate
+    from .config import SimulateConfig
+    from .tasks import get_task
+
+    get_task(args.task)
+    cfg = SimulateConfig(
+        task=args.task, n_attempts=100 if args.episodes is None else args.episodes, seed=args.seed,
+        perturbation=_perturbation(args), plan_from=args.plan_from or "", workers=args.workers,
+    )
+    print(json.dumps(simulate(cfg)))
+    return 0
+
+
+def _run_build(args) -> int:
+    from .build import build
+    from .config import BuildConfig
+    from .tasks import get_task
+
+    get_task(args.task)
+    cfg = BuildConfig(
+        task=args.task, root=args.root, n_episodes=500 if args.episodes is None else args.episodes,
+        seed=args.seed, perturbation=_perturbation(args), plan_from=args.plan_from or "",
+        image_size=args.image_size, workers=args.workers, vcodec=args.vcodec,
+        backend=args.backend, ray_address=args.address or "",
+    )
+    summary = build(cfg)
+    print(json.dumps(summary))
+    return 0
+
+
+def make_parser() -> argparse.ArgumentParser:
+    """The `silentfail` argument parser with every stage's subcommands."""
+    parser = argparse.ArgumentParser(prog="silentfail", description=__doc__.split("\n")[0])
+    parser.add_argument("-v", "--verbose", action="store_true", help="log at INFO level")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    sim = sub.add_parser("simulate", help="physics only: count labels over N attempts")
+    _add_common(sim)
+    sim.add_argument("--no-perturb", action="store_true", help="nominal episodes, no perturbation")
+    sim.set_defaults(func=_run_simulate)
+
+    bld = sub.add_parser("build", help="build one task's LeRobot dataset")
+    _add_common(bld)
+    bld.add_argument("--no-perturb", action="store_true", help="nominal episodes, no perturbation")
+    bld.add_argument("--root", required=True, help="dataset root (created; resumed if interrupted)")
+    bld.add_argument("--image-size", default="480x640", help="top camera HxW (default 480x640)")
+    bld.add_argument("--vcodec", default="h264", help="h264 (default), hevc or libsvtav1")
+    bld.add_argument("--backend", choices=("local", "ray"), default="local")
+    bld.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
+    bld.set_defaults(func=_run_build)
+
+    for name in _STAGE_CLIS:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as err:
+            if err.name != name:
+                raise
+            continue
+        module.register(sub)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script; one line on stderr and exit code 2 for bad input."""
+    parser = make_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except (ValueError, OSError, RuntimeError) as err:
+        print(f"silentfail {args.command}: error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,148 @@
+"""LeRobot v3.0 output: the feature schema, episode writing, shard merging and the split.
+
+Every episode goes through lerobot's own writer (``LeRobotDataset.create`` / ``add_frame`` /
+``save_episode`` / ``finalize``); shards written in parallel are merged with lerobot's
+``aggregate_datasets``. Privileged values (object poses, perturbations) never become frame columns:
+they go to the attempts table beside the data.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+
+from .constants import (
+    ACTION_KEY,
+    EFFORT_KEY,
+    FPS,
+    GT_SUCCESS_KEY,
+    IMAGE_KEY,
+    JOINT_NAMES,
+    ROBOT_FLAG_KEY,
+    ROBOT_TYPE,
+    STATE_KEY,
+    VELOCITY_KEY,
+)
+
+logger = logging.getLogger(__name__)
+
+# Video encoding is the largest cost of a build. h264 (libx264) encodes in well under half the time of
+# LeRobot's default AV1 (libsvtav1) here, and every decoder LeRobot uses (torchcodec, pyav) reads it.
+# GOP 2, as LeRobot's default, keeps random frame access cheap for training loaders; CRF 23 is
+# libx264's default quality, and the vision features (colour thresholds) are unaffected by it.
+VIDEO_GOP = 2
+H264_CRF = 23
+
+
+def dataset_features(image_size: tuple[int, int]) -> dict:
+    """The LeRobot feature spec of a silentfail dataset.
+
+    Args:
+        image_size: ``(height, width)`` of the top camera.
+    """
+    height, width = image_size
+    joints = {"dtype": "float32", "shape": (len(JOINT_NAMES),), "names": list(JOINT_NAMES)}
+    return {
+        STATE_KEY: dict(joints),
+        VELOCITY_KEY: dict(joints),
+        EFFORT_KEY: dict(joints),
+        ACTION_KEY: dict(joints),
+        IMAGE_KEY: {"dtype": "video", "shape": (height, width, 3), "names": ["height", "width", "channels"]},
+        ROBOT_FLAG_KEY: {"dtype": "bool", "shape": (1,), "names": None},
+        GT_SUCCESS_KEY: {"dtype": "bool", "shape": (1,), "names": None},
+    }
+
+
+def encoder_config(vcodec: str):
+    """LeRobot's RGB encoder settings for ``vcodec`` (see the module constants for the choice)."""
+    from lerobot.configs.video import RGBEncoderConfig
+
+    if vcodec == "libsvtav1":
+        return RGBEncoderConfig(vcodec=vcodec, g=VIDEO_GOP)
+    return RGBEncoderConfig(vcodec=vcodec, g=VIDEO_GOP, crf=H264_CRF, preset="veryfast")
+
+
+def create_dataset(root: Path, repo_id: str, image_size: tuple[int, int], vcodec: str):
+    """Start a new LeRobot dataset at ``root`` (which must not exist) with streaming video encoding.
+
+    Streaming encoding feeds frames straight into the encoder instead of writing a PNG per frame
+    first, which cuts lerobot's writing cost per frame by about 40 %.
+    """
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    return LeRobotDataset.create(
+        repo_id=repo_id,
+        fps=FPS,
+        features=dataset_features(image_size),
+        root=root,
+        robot_type=ROBOT_TYPE,
+        use_videos=True,
+        rgb_encoder=encoder_config(vcodec),
+        streaming_encoding=True,
+        encoder_threads=1,
+    )
+
+
+def add_episode(dataset, record, frames: Iterable[np.ndarray], task: str, flag: bool, success: bool) -> None:
+    """Append one episode: its recorded arrays, its frames and its two labels on every frame.
+
+    Args:
+        dataset: A dataset from :func:`create_dataset`.
+        record: The attempt's :class:`builder.rollout.EpisodeRecord`.
+        frames: The episode's (H, W, 3) uint8 frames, one per recorded step.
+        task: The task string.
+        flag: The episode's ``robot_flag``.
+        success: The episode's ``gt_success``.
+    """
+    flag_col, success_col = np.array([flag]), np.array([success])
+    state, velocity = record.state.astype(np.float32), record.velocity.astype(np.float32)
+    effort, action = record.effort.astype(np.float32), record.action.astype(np.float32)
+    for t, frame in enumerate(frames):
+        dataset.add_frame({
+            STATE_KEY: state[t],
+            VELOCITY_KEY: velocity[t],
+            EFFORT_KEY: effort[t],
+            ACTION_KEY: action[t],
+            IMAGE_KEY: frame,
+            ROBOT_FLAG_KEY: flag_col,
+            GT_SUCCESS_KEY: success_col,
+            "task": task,
+        })
+    dataset.save_episode()
+
+
+def merge_shards(shard_roots: list[Path], out_root: Path, repo_id: str) -> None:
+    """Merge shard datasets, in order, into one dataset at ``out_root`` with lerobot's aggregator."""
+    from lerobot.datasets.aggregate import aggregate_datasets
+
+    aggregate_datasets(
+        repo_ids=[f"{repo_id}_shard{i}" for i in range(len(shard_roots))],
+        aggr_repo_id=repo_id,
+        roots=list(shard_roots),
+        aggr_root=out_root,
+    )
+
+
+def split_ranges(n_episodes: int, n_test: int) -> dict[str, str]:
+    """LeRobot's ``"start:end"`` episode ranges: the first episodes train, the last ``n_test`` test.
+
+    Kept episodes are independent draws in attempt order, so a contiguous tail is as random a test
+    set as any other and keeps the split expressible in LeRobot's own format.
+    """
+    n_train = n_episodes - n_test
+    splits = {"train": f"0:{n_train}"}
+    if n_test:
+        splits["test"] = f"{n_train}:{n_episodes}"
+    return splits
+
+
+def write_splits(root: Path, splits: dict[str, str]) -> None:
+    """Store ``splits`` in ``meta/info.json``, where LeRobot keeps them."""
+    path = root / "meta" / "info.json"
+    info = json.loads(path.read_text())
+    info["splits"] = splits
+    path.write_text(json.dumps(info, indent=4))

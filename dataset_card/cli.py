@@ -1,0 +1,77 @@
+"""``silentfail card``, ``push`` and ``filter``: the dataset card, the Hub upload, clean training data.
+
+Usage examples::
+
+    # Write DIR/README.md from the data (and the eval's baseline results, if given).
+    silentfail card --root data/transfer --results out/results.json --repo-id me/aloha_transfer
+
+    # Upload the dataset with that card and tag it v3.0 (needs network and a token).
+    silentfail push --root data/transfer --repo-id me/aloha_transfer --private
+
+    # Drop the episodes a detector scores as false successes; the last line lists the kept source
+    # episodes as [0,2,5], for lerobot-train --dataset.episodes on the source dataset.
+    silentfail filter --root data/transfer --predictions preds.csv --out data/transfer_clean
+    lerobot-train --policy.type=act --dataset.repo_id=silentfail/aloha_transfer_filtered \\
+        --dataset.root=data/transfer_clean
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the ``card``, ``push`` and ``filter`` subcommands to the ``silentfail`` parser."""
+    card = subparsers.add_parser("card", help="write the dataset card README.md from the data")
+    card.add_argument("--root", required=True, help="dataset root")
+    card.add_argument("--results", default="", help="eval results.json with baseline results")
+    card.add_argument("--repo-id", default="", help="Hub repo id for the loading snippets (default: the build's)")
+    card.set_defaults(func=run_card)
+
+    push = subparsers.add_parser("push", help="upload the dataset and its card to the Hugging Face Hub")
+    push.add_argument("--root", required=True, help="dataset root with its card (silentfail card)")
+    push.add_argument("--repo-id", required=True, help="Hub dataset repo, USER/NAME")
+    push.add_argument("--private", action="store_true", help="create the repo private")
+    push.set_defaults(func=run_push)
+
+    filt = subparsers.add_parser("filter", help="write a new dataset without predicted false successes")
+    filt.add_argument("--root", required=True, help="source dataset root")
+    filt.add_argument("--predictions", required=True, help="episode_index,score file (.csv or .parquet)")
+    filt.add_argument("--out", required=True, help="new dataset root (must not exist)")
+    filt.add_argument("--threshold", type=float, default=0.5, help="remove episodes with score >= this")
+    filt.add_argument("--repo-id", default="", help="repo id of the new dataset (default: source's + _filtered)")
+    filt.set_defaults(func=run_filter)
+
+
+def run_card(args: argparse.Namespace) -> int:
+    """Write the card and print its path."""
+    from .card import CardConfig, write_card
+
+    print(f"wrote {write_card(CardConfig(root=args.root, results=args.results, repo_id=args.repo_id))}")
+    return 0
+
+
+def run_push(args: argparse.Namespace) -> int:
+    """Push and print the dataset's Hub URL."""
+    from .push import PushConfig, push
+
+    print(f"pushed {push(PushConfig(root=args.root, repo_id=args.repo_id, private=args.private))}")
+    return 0
+
+
+def run_filter(args: argparse.Namespace) -> int:
+    """Filter; a summary line, then the kept source episodes as ``[0,2,5]`` (the last line)."""
+    from .filter import FilterConfig, episodes_arg, filter_dataset
+
+    config = FilterConfig(
+        root=args.root, predictions=args.predictions, out=args.out, threshold=args.threshold, repo_id=args.repo_id
+    )
+    result = filter_dataset(config)
+    n_total = len(result.kept) + len(result.removed)
+    print(
+        f"wrote {result.out} ({result.repo_id}): kept {len(result.kept)} of {n_total} episodes, removed "
+        f"{len(result.removed)} scored >= {config.threshold} ({result.n_unscored} kept episodes were not scored); "
+        f"kept source episodes, for --dataset.episodes on {config.root}:"
+    )
+    print(episodes_arg(result.kept))
+    return 0

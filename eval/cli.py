@@ -1,0 +1,89 @@
+"""``silentfail eval``: the paper's detectors, tables and figures for one or more built datasets.
+
+Usage examples::
+
+    # Both tasks, the default noise ladder (clean, quantized, 0.01, 0.03, 0.1 rad/s)
+    silentfail eval --root datasets/transfer --root datasets/insertion --out outputs/eval
+
+    # Three seeds of one task, clean data only, plus a detector of your own
+    silentfail eval --root ds/transfer_s1 --root ds/transfer_s2 --root ds/transfer_s3 \\
+        --noise clean --detector my_detector.py:MyDetector --out outputs/seeds
+
+Writes ``OUT/results.json``, ``OUT/report.md``, ``OUT/predictions/*.csv`` and ``OUT/fig*.png``;
+prints one JSON line with the output paths and the headline recall per dataset and detector.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add the ``eval`` subcommand to the ``silentfail`` parser.
+
+    Args:
+        subparsers: The object returned by ``ArgumentParser.add_subparsers``.
+
+    Returns:
+        The subcommand's parser (its ``func`` default is :func:`run_eval`).
+    """
+    from .config import DEFAULT_NOISE
+
+    parser = subparsers.add_parser(
+        "eval", help="evaluate false-success detectors on built datasets",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument("--root", action="append", required=True, metavar="DIR",
+                        help="dataset root (repeat for several tasks or seeds; a Hub repo id also works)")
+    parser.add_argument("--out", required=True, metavar="OUT", help="output directory")
+    parser.add_argument("--noise", default=",".join(DEFAULT_NOISE), metavar="LEVELS",
+                        help="comma-separated sensor-noise levels: clean, quantized, or a velocity sigma in "
+                             "rad/s (default: %(default)s)")
+    parser.add_argument("--detector", action="append", default=[], metavar="FILE.py:CLASS",
+                        help="an extra detector class to evaluate (repeatable)")
+    parser.add_argument("--seed", type=int, default=42, help="classifier, noise and bootstrap seed (default: 42)")
+    parser.add_argument("--n-bootstrap", type=int, default=1000, help="bootstrap resamples (default: 1000)")
+    parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    parser.add_argument("--overwrite", action="store_true", help="replace results already in OUT")
+    parser.set_defaults(func=run_eval)
+    return parser
+
+
+def run_eval(args: argparse.Namespace) -> int:
+    """Build an :class:`eval.config.EvalConfig` from parsed arguments, evaluate, print a summary line.
+
+    Args:
+        args: Parsed arguments of the ``eval`` subcommand.
+
+    Returns:
+        0 on success (errors propagate as exceptions to ``cli.main``).
+    """
+    import json
+    import math
+    from pathlib import Path
+
+    from .config import EvalConfig
+    from .evaluate import evaluate
+
+    cfg = EvalConfig(
+        roots=tuple(args.root),
+        out=args.out,
+        noise=tuple(level.strip() for level in args.noise.split(",") if level.strip()),
+        detectors=tuple(args.detector),
+        seed=args.seed,
+        n_bootstrap=args.n_bootstrap,
+        figures=not args.no_figures,
+        overwrite=args.overwrite,
+    )
+    results = evaluate(cfg)
+    first = results["noise_levels"][0]["name"]
+    headline = {
+        f"{e['dataset']}/{e['detector']}": e["aggregated"]["fs_recall"]["value"]
+        for e in results["per_task"] if e["noise"] == first
+    }
+    headline = {k: (round(v, 4) if math.isfinite(v) else None) for k, v in headline.items()}
+    out = Path(cfg.out)
+    summary = {"results": str(out / "results.json"), "report": str(out / "report.md"), "fs_recall": headline,
+               "seconds": round(results["timing_s"]["total"], 2)}
+    print(json.dumps(summary))
+    return 0

@@ -1,0 +1,108 @@
+"""The evaluation job: a typed, validated configuration shared by the Python API and the CLI."""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from dataclasses import dataclass
+
+# Issue 6's sensor-noise ladder: the stored data, 12-bit encoder quantization alone, then quantization
+# plus Gaussian velocity noise of this many rad/s.
+DEFAULT_NOISE = ("clean", "quantized", "0.01", "0.03", "0.1")
+# A user detector is named as ``path/to/file.py:ClassName``.
+_DETECTOR_SPEC = re.compile(r"^.+\.py:[A-Za-z_][A-Za-z0-9_]*$")
+
+
+def parse_noise_name(name: str) -> float | None:
+    """Check one noise-level name and return its velocity sigma.
+
+    Args:
+        name: ``"clean"``, ``"quantized"`` or a non-negative number (velocity sigma in rad/s, on top of
+            quantization).
+
+    Returns:
+        None for ``"clean"`` (no sensor model), otherwise the sigma in rad/s (0.0 for ``"quantized"``).
+
+    Raises:
+        ValueError: If ``name`` is none of these.
+    """
+    if name == "clean":
+        return None
+    if name == "quantized":
+        return 0.0
+    try:
+        sigma = float(name)
+    except ValueError:
+        sigma = float("nan")
+    if not sigma >= 0 or sigma == float("inf"):
+        raise ValueError(f"noise must be 'clean', 'quantized' or a sigma >= 0 in rad/s, got {name!r}")
+    return sigma
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """One evaluation run over one or more datasets.
+
+    Attributes:
+        roots: Dataset roots (local directories; a name like ``owner/name`` that is not a directory is
+            read from the Hub). Several roots of one task are treated as seeds of one study.
+        out: Output directory for ``results.json``, ``report.md``, figures and predictions.
+        noise: Sensor-noise levels, each ``"clean"``, ``"quantized"`` or a velocity sigma (rad/s).
+        detectors: Extra detectors as ``"path/to/file.py:ClassName"``, run beside the built-in ones.
+        seed: Seed of the classifiers (``random_state``), the sensor noise and the bootstrap.
+        n_bootstrap: Bootstrap resamples per confidence interval.
+        confidence: Confidence level of the intervals (0.95 for 95%).
+        figures: Write the PNG figures.
+        overwrite: Replace an existing ``results.json`` in ``out``.
+    """
+
+    roots: tuple[str, ...]
+    out: str
+    noise: tuple[str, ...] = DEFAULT_NOISE
+    detectors: tuple[str, ...] = ()
+    seed: int = 42
+    n_bootstrap: int = 1000
+    confidence: float = 0.95
+    figures: bool = True
+    overwrite: bool = False
+
+    def __post_init__(self):
+        """Validate every field; normalize sequences to tuples."""
+        for name in ("roots", "noise", "detectors"):
+            value = getattr(self, name)
+            if isinstance(value, str):
+                raise ValueError(f"{name} must be a sequence of strings, got {value!r}")
+            object.__setattr__(self, name, tuple(str(v) for v in value))
+        if not self.roots or any(not r.strip() for r in self.roots):
+            raise ValueError(f"roots must be one or more non-empty paths, got {self.roots!r}")
+        if len(set(self.roots)) != len(self.roots):
+            raise ValueError(f"roots must not repeat a dataset, got {self.roots!r}")
+        if not str(self.out).strip():
+            raise ValueError(f"out must be a directory path, got {self.out!r}")
+        if not self.noise:
+            raise ValueError(f"noise must name at least one level, got {self.noise!r}")
+        for level in self.noise:
+            parse_noise_name(level)
+        if len(set(self.noise)) != len(self.noise):
+            raise ValueError(f"noise must not repeat a level, got {self.noise!r}")
+        for spec in self.detectors:
+            if not _DETECTOR_SPEC.match(spec):
+                raise ValueError(f"detectors must be 'path/to/file.py:ClassName', got {spec!r}")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool) or self.seed < 0:
+            raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
+        if not isinstance(self.n_bootstrap, int) or self.n_bootstrap < 100:
+            raise ValueError(f"n_bootstrap must be an integer >= 100, got {self.n_bootstrap!r}")
+        if not 0 < self.confidence < 1:
+            raise ValueError(f"confidence must be in (0, 1), got {self.confidence!r}")
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict of every field."""
+        d = dataclasses.asdict(self)
+        for name in ("roots", "noise", "detectors"):
+            d[name] = list(d[name])
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> EvalConfig:
+        """Inverse of :meth:`to_dict`."""
+        return cls(**d)

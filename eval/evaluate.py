@@ -1,0 +1,317 @@
+"""The evaluation entry point: datasets in, one results dict out, written as JSON, Markdown and figures.
+
+For each dataset and each sensor-noise level, every detector is fit on the stored train split and
+scores the stored test split; the scorer alone holds the labels. Metrics carry bootstrap intervals
+over test episodes. Diagnostics (Cohen's d per feature, window and joint) use every episode.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from . import metrics
+from .config import EvalConfig
+from .detectors import BUILTIN_DETECTORS, Detector, EpisodeIndexDetector, ProprioDetector, detector_name
+from .detectors import false_success_score, load_detector
+from .features import feature_blocks, feature_names, joint_rms, stack_channel, window_features
+from .load import TaskData, load_task
+from .noise import NoiseLevel, apply_level, parse_level
+
+logger = logging.getLogger(__name__)
+
+# Every aggregated metric, by its key in results.json.
+METRICS = {
+    "accuracy": (metrics.accuracy, {}),
+    "fs_recall": (metrics.false_success_recall, {}),
+    "ts_recall": (metrics.true_success_recall, {}),
+    "macro_f1": (metrics.macro_f1, {}),
+    "balanced_accuracy": (metrics.balanced_accuracy, {}),
+    "auroc": (metrics.auroc, {}),
+    "precision_at_95_recall": (metrics.precision_at_recall, {"recall": 0.95}),
+}
+
+
+def aggregate(y_true: np.ndarray, score: np.ndarray, cfg: EvalConfig) -> dict:
+    """Every metric of :data:`METRICS` with its bootstrap interval.
+
+    Args:
+        y_true: (n,) labels, 1 for a false success.
+        score: (n,) scores.
+        cfg: The run (bootstrap size, confidence and seed).
+
+    Returns:
+        ``{metric: {"value", "low", "high"}}`` plus the test counts.
+    """
+    out: dict = {"n_test": int(len(y_true)), "n_false_success": int(np.sum(y_true))}
+    for key, (fn, kwargs) in METRICS.items():
+        point, low, high = metrics.bootstrap_ci(
+            fn, y_true, score, n_resamples=cfg.n_bootstrap, confidence=cfg.confidence, random_state=cfg.seed,
+            **kwargs,
+        )
+        out[key] = {"value": point, "low": low, "high": high}
+    return out
+
+
+def _instantiate(cls: type, seed: int):
+    detector = cls()
+    if hasattr(detector, "get_params") and "random_state" in detector.get_params():
+        detector.set_params(random_state=seed)
+    return detector
+
+
+def _inputs(detector, episodes: list, blocks: dict):
+    """Feature matrix for built-in block detectors (shared, computed once), else the episodes."""
+    if isinstance(detector, Detector) and type(detector).featurize is Detector.featurize:
+        if detector.blocks and set(detector.blocks) <= set(blocks):
+            return np.hstack([blocks[b] for b in detector.blocks])
+    return episodes
+
+
+def _take(X, idx: np.ndarray):
+    return X[idx] if isinstance(X, np.ndarray) else [X[i] for i in idx]
+
+
+def run_detector(detector, X, data: TaskData) -> tuple[np.ndarray, float]:
+    """Fit on the train split, score the test split.
+
+    Returns:
+        ``(score, seconds)``: (n_test,) false-success scores and the fit-and-score time.
+    """
+    start = time.perf_counter()
+    detector.fit(_take(X, data.train), data.y[data.train])
+    score = false_success_score(detector, _take(X, data.test))
+    return score, time.perf_counter() - start
+
+
+def diagnostics(episodes: list, y: np.ndarray, blocks: dict) -> dict:
+    """Cohen's d between true (y=0) and false (y=1) successes over all episodes.
+
+    Returns:
+        ``{"per_window": [...], "per_joint": [...], "per_feature": [...]}``; each window row has the
+        class means, their absolute gap and d (signed: true minus false).
+    """
+    arm = episodes[0].arm_indices
+    velocity = stack_channel(episodes, "velocity")
+    true, false = y == 0, y == 1
+    windows = window_features(velocity, arm)
+    steps = velocity.shape[1] // windows.shape[1]
+    per_window = []
+    for k in range(windows.shape[1]):
+        w = windows[:, k]
+        mean_true = float(w[true].mean()) if true.any() else math.nan
+        mean_false = float(w[false].mean()) if false.any() else math.nan
+        per_window.append({
+            "window": f"t{k * steps:03d}-{(k + 1) * steps:03d}", "mean_true": mean_true,
+            "mean_false": mean_false, "abs_gap": abs(mean_true - mean_false), "d": metrics.cohens_d(w[true], w[false]),
+        })
+    names = episodes[0].joint_names
+    rms = joint_rms(velocity, arm)
+    per_joint = [{"joint": names[j], "d": metrics.cohens_d(rms[true, i], rms[false, i])} for i, j in enumerate(arm)]
+    columns = feature_names(names, arm)
+    per_feature = [
+        {"block": b, "feature": name, "d": metrics.cohens_d(blocks[b][true, i], blocks[b][false, i])}
+        for b in blocks for i, name in enumerate(columns[b])
+    ]
+    return {"per_window": per_window, "per_joint": per_joint, "per_feature": per_feature}
+
+
+def controls(data: TaskData, blocks: dict, cfg: EvalConfig) -> dict:
+    """Two chance-level controls: proprioception on shuffled train labels, and the leak audit.
+
+    The leak audit fits :class:`EpisodeIndexDetector` in cross-validation within the train split (an
+    ordering of labels by index would show there) besides its test-split score in ``per_task``.
+    """
+    from sklearn.model_selection import StratifiedKFold, cross_val_predict
+
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
+    shuffled = ProprioDetector(random_state=cfg.seed).fit(blocks["proprio"][data.train], rng.permutation(data.y[data.train]))
+    y_test = data.y[data.test]
+    out = {"shuffled_labels": aggregate(y_test, false_success_score(shuffled, blocks["proprio"][data.test]), cfg)}
+    y_train = data.y[data.train]
+    n_splits = min(5, int(np.bincount(y_train, minlength=2).min()))
+    cv_auroc = math.nan
+    if n_splits >= 2:
+        index = blocks["episode_index"][data.train]
+        cv = StratifiedKFold(n_splits, shuffle=True, random_state=cfg.seed)
+        proba = cross_val_predict(EpisodeIndexDetector(random_state=cfg.seed), index, y_train, cv=cv, method="predict_proba")
+        cv_auroc = metrics.auroc(y_train, proba[:, 1])
+    out["leak_audit_train_cv_auroc"] = cv_auroc
+    return out
+
+
+def dataset_names(datasets: list[TaskData]) -> list[str]:
+    """Report names: the task (``_slip`` when built with slip), with ``_seedS`` when a task has several."""
+    keys = [d.task + ("_slip" if d.slip else "") for d in datasets]
+    counts = defaultdict(int)
+    names = []
+    for key, d in zip(keys, datasets, strict=True):
+        counts[key] += 1
+        name = f"{key}_seed{d.seed}" if keys.count(key) > 1 else key
+        names.append(name if name not in names else f"{name}_{counts[key]}")
+    return names
+
+
+def across_seeds(per_task: list[dict]) -> list[dict]:
+    """Mean and spread of each metric over datasets of one task (slip apart) built with different seeds."""
+    groups = defaultdict(list)
+    for entry in per_task:
+        groups[(entry["task"], entry["slip"], entry["detector"], entry["noise"])].append(entry)
+    out = []
+    for (task, slip, detector, noise), entries in groups.items():
+        if len(entries) < 2:
+            continue
+        row = {"task": task, "slip": slip, "detector": detector, "noise": noise,
+               "datasets": [e["dataset"] for e in entries], "metrics": {}}
+        for key in METRICS:
+            values = np.array([e["aggregated"][key]["value"] for e in entries], float)
+            values = values[np.isfinite(values)]
+            row["metrics"][key] = {
+                "mean": float(values.mean()) if values.size else math.nan,
+                "std": float(values.std(ddof=1)) if values.size > 1 else math.nan,
+                "min": float(values.min()) if values.size else math.nan,
+                "max": float(values.max()) if values.size else math.nan,
+                "n": int(values.size),
+            }
+        out.append(row)
+    return out
+
+
+def _evaluate_dataset(name: str, data: TaskData, levels: list[NoiseLevel], classes: list, cfg: EvalConfig):
+    from .report import composition
+
+    y_test = data.y[data.test]
+    notes = []
+    if len(np.unique(y_test)) < 2:
+        kind = "false" if y_test[0] else "true"
+        notes.append(f"{name}: the test split holds only {kind} successes, so AUROC, precision at 95% recall "
+                     "and one of the two recalls are undefined (NaN).")
+    if len(np.unique(data.y[data.train])) < 2:
+        notes.append(f"{name}: the train split holds a single class; detectors predict it everywhere.")
+    static = feature_blocks(data.episodes, ("vision", "episode_index"))  # sensor noise leaves these alone
+    summary = {
+        "name": name, "root": data.root, "task": data.task, "seed": data.seed, "slip": data.slip,
+        "n_episodes": len(data.episodes), "n_train": len(data.train), "n_test": len(data.test),
+        "composition": composition(data), "diagnostics": {}, "notes": notes,
+    }
+    per_task = []
+    done = {}  # (class, feature bytes) -> result: a detector whose features a level leaves unchanged is not refit
+    for level in levels:
+        episodes = apply_level(data.episodes, level, cfg.seed)
+        blocks = {**feature_blocks(episodes, ("proprio", "effort")), **static}
+        summary["diagnostics"][level.name] = diagnostics(episodes, data.y, blocks)
+        if level is levels[0]:
+            summary["controls"] = controls(data, blocks, cfg)
+            summary["controls"]["noise"] = level.name
+        for cls in classes:
+            detector = _instantiate(cls, cfg.seed)
+            X = _inputs(detector, episodes, blocks)
+            key = (cls, X.tobytes()) if isinstance(X, np.ndarray) else None
+            if key not in done or key is None:
+                done[key] = run_detector(detector, X, data)
+            score, seconds = done[key]
+            per_task.append({
+                "dataset": name, "task": data.task, "slip": data.slip, "seed": data.seed,
+                "detector": detector_name(detector), "noise": level.name, "fit_score_s": seconds,
+                "aggregated": aggregate(y_test, score, cfg),
+                "per_episode": [{"episode_index": data.episodes[i].episode_index, "score": float(s)}
+                                for i, s in zip(data.test, score, strict=True)],
+            })
+        logger.info("%s: noise %s done", name, level.name)
+    return summary, per_task
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {str(k): _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return float(value) if math.isfinite(value) else None  # JSON has no NaN or inf
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def write_outputs(results: dict, out: Path, figures: bool = True) -> list[Path]:
+    """Write ``results.json``, ``report.md``, ``predictions/*.csv`` and the figures into ``out``.
+
+    Returns:
+        The written paths.
+    """
+    from . import figures as figs
+    from .report import render_markdown
+
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "predictions").mkdir(exist_ok=True)
+    written = [out / "results.json"]
+    written[0].write_text(json.dumps(_jsonable(results), indent=1, allow_nan=False))
+    first_level = results["noise_levels"][0]["name"]
+    for entry in results["per_task"]:
+        if entry["noise"] == first_level:
+            path = out / "predictions" / f"{entry['dataset']}_{entry['detector']}.csv"
+            rows = [f"{r['episode_index']},{r['score']!r}" for r in entry["per_episode"]]
+            path.write_text("\n".join(["episode_index,score", *rows]) + "\n")
+            written.append(path)
+    if figures:
+        import matplotlib.pyplot as plt
+
+        for filename, fn in figs.FIGURES.items():
+            fig = fn(results)
+            fig.savefig(out / filename, dpi=120)
+            plt.close(fig)
+            written.append(out / filename)
+    (out / "report.md").write_text(render_markdown(results, figures=figures))
+    written.append(out / "report.md")
+    return written
+
+
+def evaluate(cfg: EvalConfig) -> dict:
+    """Run the whole evaluation and write its outputs.
+
+    Args:
+        cfg: The run.
+
+    Returns:
+        The results dict (also written to ``cfg.out/results.json``; NaN there is written as null).
+
+    Raises:
+        FileExistsError: If ``cfg.out`` already holds results and ``cfg.overwrite`` is False.
+        FileNotFoundError: If a dataset or detector file is missing.
+        ValueError: If a dataset or detector is not usable.
+    """
+    start = time.perf_counter()
+    out = Path(cfg.out).expanduser()
+    if (out / "results.json").exists() and not cfg.overwrite:
+        raise FileExistsError(f"out {str(out)!r} already holds results.json; pass overwrite to replace it")
+    if out.exists() and not out.is_dir():
+        raise FileExistsError(f"out must be a directory, got the file {str(out)!r}")
+    levels = [parse_level(name) for name in cfg.noise]
+    classes = list(BUILTIN_DETECTORS) + [load_detector(spec) for spec in cfg.detectors]
+    datasets = [load_task(root) for root in cfg.roots]  # everything is checked before anything is written
+    load_s = time.perf_counter() - start
+    results = {
+        "config": cfg.to_dict(),
+        "noise_levels": [{"name": lv.name, "sigma_rad_s": lv.sigma_rad_s, "description": lv.description}
+                         for lv in levels],
+        "detectors": [detector_name(_instantiate(c, cfg.seed)) for c in classes],
+        "datasets": [], "per_task": [], "notes": [],
+    }
+    for name, data in zip(dataset_names(datasets), datasets, strict=True):
+        summary, per_task = _evaluate_dataset(name, data, levels, classes, cfg)
+        results["datasets"].append(summary)
+        results["per_task"].extend(per_task)
+        results["notes"].extend(summary.pop("notes"))
+    results["across_seeds"] = across_seeds(results["per_task"])
+    results["timing_s"] = {"load": load_s, "total_before_writing": time.perf_counter() - start}
+    write_outputs(results, out, cfg.figures)
+    results["timing_s"]["total"] = time.perf_counter() - start
+    return results

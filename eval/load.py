@@ -1,0 +1,284 @@
+"""Read a silentfail dataset through LeRobot into observable episodes and scorer-only labels.
+
+The split between what a detector may see and what only the scorer sees is made here, once:
+:class:`Episode` holds the observable channels (joint state, velocity, effort, action, the final
+camera frame) and nothing else; :class:`TaskData` adds the labels, the split and the builder's
+attempts table, which the harness never hands to a detector.
+
+Frame data are read column-wise from the LeRobot dataset's Arrow table (``hf_dataset``), never through
+``__getitem__``, which would decode a video frame per row. Of the video only each episode's final frame
+is decoded, by seeking OpenCV to it.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+logger = logging.getLogger(__name__)
+
+STATE_KEY = "observation.state"
+VELOCITY_KEY = "observation.velocity"
+EFFORT_KEY = "observation.effort"
+ACTION_KEY = "action"
+IMAGE_KEY = "observation.images.top"
+GT_SUCCESS_KEY = "gt_success"
+ROBOT_FLAG_KEY = "robot_flag"
+JOINT_KEYS = (STATE_KEY, VELOCITY_KEY, EFFORT_KEY, ACTION_KEY)
+REQUIRED_KEYS = (*JOINT_KEYS, IMAGE_KEY, GT_SUCCESS_KEY, ROBOT_FLAG_KEY)
+ATTEMPTS_FILE = "meta/attempts.parquet"
+BUILD_CONFIG_FILE = "meta/silentfail_build.json"
+_REPO_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[\w.-]+$")
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class Episode:
+    """The observable record of one episode: everything a detector may use, and nothing else.
+
+    Arrays are private, read-only copies, so no view leads back to the dataset's tables.
+
+    Attributes:
+        episode_index: The episode's index in the dataset.
+        state: (T, 14) joint positions (rad; grippers normalized 0 closed .. 1 open).
+        velocity: (T, 14) joint velocities (rad/s).
+        effort: (T, 14) joint efforts.
+        action: (T, 14) commanded joint positions.
+        final_frame: (H, W, 3) uint8 RGB top-camera image at the last step.
+        joint_names: 14 names in ALOHA order, from ``meta/info.json``.
+        fps: Control and recording rate (Hz).
+    """
+
+    episode_index: int
+    state: np.ndarray
+    velocity: np.ndarray
+    effort: np.ndarray
+    action: np.ndarray
+    final_frame: np.ndarray
+    joint_names: tuple[str, ...]
+    fps: int
+
+    @property
+    def arm_indices(self) -> tuple[int, ...]:
+        """Positions of the arm joints (every joint but the grippers) in the 14-vector."""
+        return tuple(i for i, name in enumerate(self.joint_names) if not name.endswith("gripper"))
+
+
+@dataclass(frozen=True, eq=False)
+class TaskData:
+    """One dataset as the scorer sees it.
+
+    Attributes:
+        root: Dataset root directory.
+        task: Task name from the build config (``"transfer"`` or ``"insertion"``).
+        build: The builder's stored config (``meta/silentfail_build.json``).
+        episodes: Observable episodes, ordered by episode index.
+        y: (n_episodes,) int labels, 1 for a false success (``gt_success`` False), 0 for a true one.
+        robot_flag: (n_episodes,) bool robot flags of the kept episodes.
+        train: Positions in ``episodes`` of the stored train split.
+        test: Positions in ``episodes`` of the stored test split.
+        attempts: The builder's attempts table (every attempt, kept or not), a DataFrame.
+    """
+
+    root: str
+    task: str
+    build: dict
+    episodes: tuple[Episode, ...]
+    y: np.ndarray
+    robot_flag: np.ndarray
+    train: np.ndarray
+    test: np.ndarray
+    attempts: object
+
+    @property
+    def slip(self) -> bool:
+        """True if the dataset was built with the slip perturbation."""
+        return bool((self.build.get("perturbation") or {}).get("slip", False))
+
+    @property
+    def seed(self) -> int | None:
+        """The build's base seed, if recorded."""
+        return self.build.get("seed")
+
+
+def parse_split(value: str, n_episodes: int) -> range:
+    """Parse one of LeRobot's ``"start:end"`` split ranges of episode indices.
+
+    Raises:
+        ValueError: If ``value`` is malformed or out of ``[0, n_episodes]``.
+    """
+    match = re.fullmatch(r"\s*(\d+)\s*:\s*(\d+)\s*", str(value))
+    if not match or not int(match[1]) <= int(match[2]) <= n_episodes:
+        raise ValueError(f"split must be 'start:end' within 0:{n_episodes}, got {value!r}")
+    return range(int(match[1]), int(match[2]))
+
+
+def _column(table, key: str, width: int | None) -> np.ndarray:
+    """A column of the Arrow table as a numpy array: (N, width) for vector features, (N,) otherwise."""
+    import pyarrow as pa
+
+    col = table.column(key).combine_chunks()
+    if pa.types.is_fixed_size_list(col.type) or pa.types.is_list(col.type):
+        values = col.flatten().to_numpy(zero_copy_only=False)
+        return values.reshape(len(col), -1) if width is None else values.reshape(len(col), width)
+    return col.to_numpy(zero_copy_only=False)
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, copy=True)
+    a.flags.writeable = False
+    return a
+
+
+def decode_final_frames(path: Path, timestamps_s: list[float], fps: int) -> list[np.ndarray]:
+    """Decode single frames of one video file at the given timestamps.
+
+    OpenCV seeks to each frame (cheap: LeRobot's encoders use a 2-frame GOP). OpenCV's bundled FFmpeg
+    has no AV1 decoder, so an AV1 file (LeRobot's default codec) falls back to PyAV.
+
+    Args:
+        path: The mp4 file.
+        timestamps_s: Timestamps (s) within the file, one per wanted frame.
+        fps: Frame rate of the file (Hz).
+
+    Returns:
+        One (H, W, 3) uint8 RGB frame per timestamp, in order.
+
+    Raises:
+        ValueError: If a frame cannot be decoded by either backend.
+    """
+    import cv2
+
+    cap = cv2.VideoCapture(str(path))
+    frames = []
+    try:
+        for ts in timestamps_s:
+            ok = cap.isOpened() and cap.set(cv2.CAP_PROP_POS_FRAMES, round(ts * fps))
+            ok, bgr = cap.read() if ok else (False, None)
+            if not ok:
+                return _decode_pyav(path, timestamps_s, fps)
+            frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+    finally:
+        cap.release()
+    return frames
+
+
+def _decode_pyav(path: Path, timestamps_s: list[float], fps: int) -> list[np.ndarray]:
+    import av
+
+    frames = []
+    with av.open(str(path)) as container:
+        stream = container.streams.video[0]
+        for ts in timestamps_s:
+            container.seek(int(ts / stream.time_base), stream=stream, backward=True)
+            frame = next((f for f in container.decode(stream) if f.time >= ts - 0.5 / fps), None)
+            if frame is None:
+                raise ValueError(f"cannot decode the frame at {ts:.3f} s of {path}")
+            frames.append(frame.to_ndarray(format="rgb24"))
+    return frames
+
+
+def _open(source: str):
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = Path(source).expanduser()
+    if root.is_dir():
+        if not (root / "meta" / "info.json").is_file():
+            raise FileNotFoundError(f"{root} is not a LeRobot dataset root: meta/info.json is missing")
+        build_file = root / BUILD_CONFIG_FILE
+        build = json.loads(build_file.read_text()) if build_file.is_file() else {}
+        repo_id = build.get("config", build).get("repo_id")
+        return LeRobotDataset(repo_id or f"local/{root.name}", root=root)
+    if _REPO_ID.match(source):
+        return LeRobotDataset(source)  # a Hub repo id: LeRobot downloads it
+    raise FileNotFoundError(f"dataset root {source!r} is neither a directory nor a Hub repo id")
+
+
+def load_task(source: str) -> TaskData:
+    """Load one silentfail dataset through ``LeRobotDataset``.
+
+    Args:
+        source: A dataset root directory, or a Hub repo id.
+
+    Returns:
+        The dataset's observable episodes, labels, split and attempts table.
+
+    Raises:
+        FileNotFoundError: If the root, its LeRobot metadata or the builder's files are missing.
+        ValueError: If a needed column, the split or the episode layout is not as eval expects.
+    """
+    import pandas as pd
+
+    ds = _open(source)
+    root = Path(ds.root)
+    features = ds.meta.features
+    missing = [k for k in REQUIRED_KEYS if k not in features]
+    if missing:
+        raise ValueError(f"dataset {root} lacks the columns {missing}; eval needs {list(REQUIRED_KEYS)}")
+    for extra in (BUILD_CONFIG_FILE, ATTEMPTS_FILE):
+        if not (root / extra).is_file():
+            raise FileNotFoundError(f"dataset {root} lacks {extra}, which the silentfail builder writes")
+    build = json.loads((root / BUILD_CONFIG_FILE).read_text())
+    build = build.get("config", build)  # the builder nests its BuildConfig under "config"
+    names = features[STATE_KEY].get("names")
+    names = next(iter(names.values())) if isinstance(names, dict) else names
+    if not names or len(names) != features[STATE_KEY]["shape"][0]:
+        raise ValueError(f"{STATE_KEY} in {root} must list one name per joint, got {names!r}")
+
+    table = ds.hf_dataset.data
+    ep_col, frame_col = _column(table, "episode_index", None), _column(table, "frame_index", None)
+    order = np.lexsort((frame_col, ep_col))
+    arrays = {k: _column(table, k, len(names))[order] for k in JOINT_KEYS}
+    gt = _column(table, GT_SUCCESS_KEY, None).reshape(len(order), -1)[order, 0]
+    flag = _column(table, ROBOT_FLAG_KEY, None).reshape(len(order), -1)[order, 0]
+    ep_sorted = ep_col[order]
+    ep_ids, starts, counts = np.unique(ep_sorted, return_index=True, return_counts=True)
+    if len(set(counts.tolist())) != 1 or counts[0] < 2:
+        raise ValueError(f"episodes of {root} must all have the same length >= 2, got {sorted(set(counts))}")
+
+    meta = ds.meta.episodes.select_columns(
+        ["episode_index", "length", f"videos/{IMAGE_KEY}/from_timestamp"]
+    ).to_pandas().set_index("episode_index")
+    fps = int(ds.meta.fps)
+    by_file: dict[Path, list[tuple[int, float]]] = {}
+    for ep in ep_ids.tolist():
+        ts = float(meta.loc[ep, f"videos/{IMAGE_KEY}/from_timestamp"]) + (int(meta.loc[ep, "length"]) - 1) / fps
+        by_file.setdefault(root / ds.meta.get_video_file_path(ep, IMAGE_KEY), []).append((ep, ts))
+    frames = {}
+    for path, items in by_file.items():
+        items.sort(key=lambda item: item[1])
+        decoded = decode_final_frames(path, [ts for _, ts in items], fps)
+        frames.update(zip([ep for ep, _ in items], decoded, strict=True))
+
+    episodes = tuple(
+        Episode(
+            episode_index=int(ep),
+            **{k.split(".")[-1]: _frozen(arrays[k][s : s + c]) for k in JOINT_KEYS},
+            final_frame=_frozen(frames[int(ep)]),
+            joint_names=tuple(names),
+            fps=fps,
+        )
+        for ep, s, c in zip(ep_ids, starts, counts, strict=True)
+    )
+    last = starts + counts - 1
+    splits = ds.meta.info.splits or {}
+    if "train" not in splits or "test" not in splits:
+        raise ValueError(f"meta/info.json of {root} must give 'train' and 'test' splits, got {splits!r}")
+    n_total = int(ep_ids.max()) + 1
+    train, test = (np.flatnonzero(np.isin(ep_ids, parse_split(splits[s], n_total))) for s in ("train", "test"))
+    logger.info("loaded %s: %d episodes, %d train, %d test", root, len(episodes), len(train), len(test))
+    return TaskData(
+        root=str(root),
+        task=str(build.get("task", "unknown")),
+        build=build,
+        episodes=episodes,
+        y=(~gt[last].astype(bool)).astype(int),
+        robot_flag=flag[last].astype(bool),
+        train=train,
+        test=test,
+        attempts=pd.read_parquet(root / ATTEMPTS_FILE),
+    )

@@ -1,0 +1,249 @@
+"""Detection metrics, effect sizes and bootstrap intervals.
+
+Conventions: ``y_true`` is 1 for a false success (``gt_success`` False) and 0 for a true success;
+``score`` is the predicted probability of a false success. Label metrics threshold the score at
+:data:`THRESHOLD` (a 0/1 prediction passes through unchanged). A metric that is undefined on the
+given episodes (a recall without any episode of its class, AUROC on one class) is NaN.
+
+Each metric has a private batched twin over the last axis, which lets :func:`bootstrap_ci` evaluate
+all resamples in one vectorized call.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+THRESHOLD = 0.5
+
+
+def _check(y_true, score) -> tuple[np.ndarray, np.ndarray]:
+    y, s = np.asarray(y_true), np.asarray(score, dtype=np.float64)
+    if y.ndim != 1 or y.shape != s.shape or y.size == 0:
+        raise ValueError(f"y_true and score must be equal-length non-empty 1-D arrays, got {y.shape} and {s.shape}")
+    if not np.isin(y, (0, 1)).all():
+        raise ValueError(f"y_true must hold only 0 and 1, got values {np.unique(y)!r}")
+    if not np.isfinite(s).all():
+        raise ValueError("score must be finite")
+    return y.astype(bool), s
+
+
+def _ratio(num, den):
+    num, den = np.asarray(num, float), np.asarray(den, float)
+    return np.divide(num, den, out=np.full(np.broadcast(num, den).shape, np.nan), where=den > 0)
+
+
+def _mean2(a, b):
+    # Mean of two values, ignoring a NaN one (sklearn's macro averages skip undefined classes).
+    return np.where(np.isnan(a), b, np.where(np.isnan(b), a, (a + b) / 2))
+
+
+def _counts(y, s):
+    y, pred = np.asarray(y) > 0.5, np.asarray(s) >= THRESHOLD
+    return (y & pred).sum(-1), (~y & ~pred).sum(-1), (~y & pred).sum(-1), (y & ~pred).sum(-1)
+
+
+def _fs_recall(y, s, axis=-1):
+    tp, _, _, fn = _counts(y, s)
+    return _ratio(tp, tp + fn)
+
+
+def _ts_recall(y, s, axis=-1):
+    _, tn, fp, _ = _counts(y, s)
+    return _ratio(tn, tn + fp)
+
+
+def _accuracy(y, s, axis=-1):
+    tp, tn, fp, fn = _counts(y, s)
+    return _ratio(tp + tn, tp + tn + fp + fn)
+
+
+def _macro_f1(y, s, axis=-1):
+    tp, tn, fp, fn = _counts(y, s)
+    return _mean2(_ratio(2 * tp, 2 * tp + fp + fn), _ratio(2 * tn, 2 * tn + fn + fp))
+
+
+def _balanced_accuracy(y, s, axis=-1):
+    return _mean2(_fs_recall(y, s), _ts_recall(y, s))
+
+
+def _auroc(y, s, axis=-1):
+    from scipy.stats import rankdata
+
+    # Mann-Whitney U: the probability that a false success outscores a true one, ties counting half.
+    y = np.asarray(y) > 0.5
+    n_pos, n_neg = y.sum(-1), (~y).sum(-1)
+    rank_sum = (rankdata(s, axis=-1) * y).sum(-1)
+    return _ratio(rank_sum - n_pos * (n_pos + 1) / 2, n_pos * n_neg)
+
+
+def _precision_at_recall(y, s, axis=-1, recall=0.95):
+    y, s = np.asarray(y) > 0.5, np.asarray(s, float)
+    order = np.argsort(-s, axis=-1, kind="stable")
+    ys, ss = np.take_along_axis(y, order, -1), np.take_along_axis(s, order, -1)
+    tp = np.cumsum(ys, axis=-1)
+    n_pos = tp[..., -1:]
+    # Operating points exist only where the threshold separates two distinct scores.
+    tie_end = np.concatenate([ss[..., :-1] != ss[..., 1:], np.ones_like(ss[..., :1], bool)], axis=-1)
+    reached = tie_end & (tp >= recall * n_pos - 1e-9)
+    precision = tp / np.arange(1, y.shape[-1] + 1)
+    best = np.where(reached, precision, -np.inf).max(-1)
+    return np.where(n_pos[..., 0] > 0, best, np.nan)
+
+
+def false_success_recall(y_true, score_or_pred) -> float:
+    """Share of false successes the detector flags (the paper's headline metric).
+
+    Args:
+        y_true: (n,) 1 for a false success, 0 for a true success.
+        score_or_pred: (n,) scores in [0, 1] or 0/1 predictions.
+
+    Returns:
+        TP / (TP + FN); NaN without any false success.
+    """
+    return float(_fs_recall(*_check(y_true, score_or_pred)))
+
+
+def true_success_recall(y_true, score_or_pred) -> float:
+    """Share of true successes the detector passes: TN / (TN + FP); NaN without any (shapes as above)."""
+    return float(_ts_recall(*_check(y_true, score_or_pred)))
+
+
+def accuracy(y_true, score_or_pred) -> float:
+    """Share of episodes classified correctly; (n,) inputs as :func:`false_success_recall`."""
+    return float(_accuracy(*_check(y_true, score_or_pred)))
+
+
+def macro_f1(y_true, score_or_pred) -> float:
+    """Mean F1 of the two classes (a class absent from both truth and prediction is skipped)."""
+    return float(_macro_f1(*_check(y_true, score_or_pred)))
+
+
+def balanced_accuracy(y_true, score_or_pred) -> float:
+    """Mean of false- and true-success recall (a class absent from ``y_true`` is skipped)."""
+    return float(_balanced_accuracy(*_check(y_true, score_or_pred)))
+
+
+def auroc(y_true, score) -> float:
+    """Area under the ROC curve of ``score`` for false successes.
+
+    Args:
+        y_true: (n,) labels, 1 for a false success.
+        score: (n,) scores; ties count one half.
+
+    Returns:
+        AUROC in [0, 1]; NaN unless both classes are present.
+    """
+    return float(_auroc(*_check(y_true, score)))
+
+
+def precision_at_recall(y_true, score, recall: float = 0.95) -> float:
+    """Best precision among thresholds that flag at least ``recall`` of the false successes.
+
+    Args:
+        y_true: (n,) labels, 1 for a false success.
+        score: (n,) scores.
+        recall: Required false-success recall in (0, 1].
+
+    Returns:
+        Precision in [0, 1]; NaN without any false success.
+
+    Raises:
+        ValueError: If ``recall`` is outside (0, 1].
+    """
+    if not 0 < recall <= 1:
+        raise ValueError(f"recall must be in (0, 1], got {recall!r}")
+    return float(_precision_at_recall(*_check(y_true, score), recall=recall))
+
+
+_BATCHED: dict[Callable, Callable] = {
+    false_success_recall: _fs_recall,
+    true_success_recall: _ts_recall,
+    accuracy: _accuracy,
+    macro_f1: _macro_f1,
+    balanced_accuracy: _balanced_accuracy,
+    auroc: _auroc,
+    precision_at_recall: _precision_at_recall,
+}
+
+
+def bootstrap_ci(
+    metric: Callable,
+    y_true,
+    score,
+    n_resamples: int = 1000,
+    confidence: float = 0.95,
+    random_state: int = 42,
+    **metric_kwargs,
+) -> tuple[float, float, float]:
+    """Point estimate and percentile bootstrap interval of a metric over test episodes.
+
+    Episodes are resampled with their labels and scores together (``scipy.stats.bootstrap`` with
+    ``paired=True``). Resamples on which the metric is undefined are left out of the percentiles.
+    Where a skewed bootstrap distribution puts the point estimate outside the percentile interval,
+    the interval is widened to include it, so an interval always contains its estimate.
+
+    Args:
+        metric: ``metric(y_true, score, **metric_kwargs) -> float``; this module's metrics run vectorized.
+        y_true: (n,) labels, 1 for a false success.
+        score: (n,) scores.
+        n_resamples: Bootstrap resamples.
+        confidence: Confidence level in (0, 1).
+        random_state: Seed of the resampling.
+        **metric_kwargs: Passed to ``metric`` (e.g. ``recall`` for :func:`precision_at_recall`).
+
+    Returns:
+        ``(point, low, high)``; the bounds are NaN when the point is NaN or fewer than two episodes
+        are given.
+    """
+    import warnings
+
+    from scipy.stats import DegenerateDataWarning, bootstrap
+
+    y, s = _check(y_true, score)
+    point = float(metric(y.astype(int), s, **metric_kwargs))
+    if not np.isfinite(point) or y.size < 2:
+        return point, float("nan"), float("nan")
+    batched = _BATCHED.get(metric)
+    if batched is not None:
+        def statistic(yy, ss, axis=-1):
+            return batched(yy, ss, **metric_kwargs)
+    else:
+        def statistic(yy, ss):
+            return metric(yy.astype(int), ss, **metric_kwargs)
+    with warnings.catch_warnings():
+        # scipy warns when some resamples are NaN (one class only); those are handled just below.
+        warnings.simplefilter("ignore", DegenerateDataWarning)
+        res = bootstrap(
+            (y.astype(int), s), statistic, n_resamples=n_resamples, paired=True, vectorized=batched is not None,
+            confidence_level=confidence, method="percentile", rng=np.random.default_rng(random_state),
+        )
+    low, high = res.confidence_interval
+    if not (np.isfinite(low) and np.isfinite(high)):
+        tail = 50 * (1 - confidence)
+        low, high = np.nanpercentile(res.bootstrap_distribution, [tail, 100 - tail])
+    return point, float(min(low, point)), float(max(high, point))
+
+
+def cohens_d(a, b) -> float:
+    """Cohen's d of two samples with the pooled standard deviation.
+
+    Args:
+        a: (n_a,) first sample (here: true successes); NaNs are dropped.
+        b: (n_b,) second sample (false successes).
+
+    Returns:
+        ``(mean(a) - mean(b)) / s_pooled`` with ``s_pooled**2 = ((n_a-1) var_a + (n_b-1) var_b) /
+        (n_a + n_b - 2)``; 0 for equal constant samples, +-inf for different constant samples, NaN
+        with fewer than two values in either sample.
+    """
+    a, b = np.asarray(a, float).ravel(), np.asarray(b, float).ravel()
+    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
+    if a.size < 2 or b.size < 2:
+        return float("nan")
+    gap = a.mean() - b.mean()
+    pooled = np.sqrt(((a.size - 1) * a.var(ddof=1) + (b.size - 1) * b.var(ddof=1)) / (a.size + b.size - 2))
+    if pooled == 0:
+        return 0.0 if gap == 0 else float(np.copysign(np.inf, gap))
+    return float(gap / pooled)

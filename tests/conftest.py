@@ -1,0 +1,33 @@
+"""Shared factories: tiny real builds (real MuJoCo, real LeRobot writer, real video encoding)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from builder.build import build
+from builder.config import BuildConfig, PerturbationConfig
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory):
+    """Factory: ``tiny_dataset(task, n_episodes=3, image_size="48x64", seed=0, slip=False) -> Path``.
+
+    Each distinct request is built once per test session with the paper's perturbations.
+    """
+    built: dict[tuple, Path] = {}
+
+    def make(task: str, n_episodes: int = 3, image_size: str = "48x64", seed: int = 0, slip: bool = False) -> Path:
+        key = (task, n_episodes, image_size, seed, slip)
+        if key not in built:
+            root = tmp_path_factory.mktemp(f"{task}_{n_episodes}_{seed}") / "ds"
+            cfg = BuildConfig(
+                task=task, root=str(root), n_episodes=n_episodes, seed=seed, image_size=image_size, workers=2,
+                perturbation=PerturbationConfig.table_i(task, slip=slip),
+            )
+            build(cfg, progress=False)
+            built[key] = root
+        return built[key]
+
+    return make

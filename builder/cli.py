@@ -37,14 +37,31 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plan-from", choices=("nominal", "true"), default=None,
                    help="object pose the controller plans from (default: the task's, see README)")
     p.add_argument("--slip", action="store_true", help="add the slip pulse during the final hold")
+    p.add_argument("--no-perturb", action="store_true", help="nominal episodes, no perturbation")
+    p.add_argument("--jitter-m", type=float, default=None, help="override the planar jitter half-width (m)")
+    p.add_argument("--yaw-deg", type=float, default=None, help="override the yaw jitter half-width (deg)")
+    p.add_argument("--friction", default=None, help="override the friction range, LOW,HIGH")
 
 
 def _perturbation(args):
     from .config import PerturbationConfig
 
-    if getattr(args, "no_perturb", False):
+    if args.no_perturb:
         return PerturbationConfig(slip=args.slip)
-    return PerturbationConfig.table_i(args.task, slip=args.slip)
+    base = PerturbationConfig.table_i(args.task, slip=args.slip)
+    friction = base.friction_range
+    if args.friction is not None:
+        try:
+            friction = tuple(float(v) for v in args.friction.split(","))
+        except ValueError:
+            friction = ()
+        if len(friction) != 2:
+            raise ValueError(f"friction must be LOW,HIGH, got {args.friction!r}")
+    return PerturbationConfig(
+        planar_jitter_m=base.planar_jitter_m if args.jitter_m is None else args.jitter_m,
+        yaw_jitter_deg=base.yaw_jitter_deg if args.yaw_deg is None else args.yaw_deg,
+        friction_range=friction, slip=args.slip,
+    )
 
 
 def _run_simulate(args) -> int:
@@ -86,12 +103,10 @@ def make_parser() -> argparse.ArgumentParser:
 
     sim = sub.add_parser("simulate", help="physics only: count labels over N attempts")
     _add_common(sim)
-    sim.add_argument("--no-perturb", action="store_true", help="nominal episodes, no perturbation")
     sim.set_defaults(func=_run_simulate)
 
     bld = sub.add_parser("build", help="build one task's LeRobot dataset")
     _add_common(bld)
-    bld.add_argument("--no-perturb", action="store_true", help="nominal episodes, no perturbation")
     bld.add_argument("--root", required=True, help="dataset root (created; resumed if interrupted)")
     bld.add_argument("--image-size", default="480x640", help="top camera HxW (default 480x640)")
     bld.add_argument("--vcodec", default="h264", help="h264 (default), hevc or libsvtav1")

@@ -33,11 +33,12 @@ PEG_HALF_LENGTH_M = 0.06
 PIN_HALF_LENGTH_M = 0.04
 SOCKET_HALF_LENGTH_M = 0.06
 GT_INSERT_DEPTH_TOL_M = 0.003
-# ... its axis within half the pin's half-height of the socket's axis, so the end face bears on the
-# pin rather than riding on the socket wall ...
+# ... centred on the pin's face to within half its half-height, so the end bears on the pin rather
+# than on the socket's wall ...
 GT_INSERT_LATERAL_TOL_M = 0.005
-# ... and its axis parallel to the socket's within this angle.
-GT_INSERT_ANGLE_TOL_DEG = 10.0
+# ... with the two long axes within this angle (the socket's bore lets a seated peg tilt up to ~15
+# degrees; beyond 20 it is jammed across the mouth).
+GT_INSERT_ANGLE_TOL_DEG = 20.0
 
 FAILURE_MODES = {
     "transfer": ("none", "dropped", "misplaced"),
@@ -84,23 +85,29 @@ def _rotation(quat: np.ndarray) -> np.ndarray:
 
 
 def peg_in_socket(peg_pose: np.ndarray, socket_pose: np.ndarray) -> tuple[float, float, float]:
-    """Where the peg sits in the socket's frame.
+    """Where the peg's inner end sits in the socket's frame.
+
+    The inner end is the end of the peg's long axis nearer the socket's centre; the pin's face is at
+    ``PIN_HALF_LENGTH_M`` from the socket's centre along the socket's axis.
 
     Args:
         peg_pose: (7,) peg position (m) and quaternion.
         socket_pose: (7,) socket position (m) and quaternion.
 
     Returns:
-        ``(gap_m, lateral_m, angle_deg)``: distance from the peg's inner end to the pin's face (negative
-        when pressed into it), distance of the peg's centre from the socket axis, and angle between
-        the two long axes.
+        ``(gap_m, lateral_m, angle_deg)``: distance along the socket axis from the pin's face to the
+        peg's inner end (positive: short of the pin; negative: pressed past it), the end's distance from
+        the socket axis, and the angle between the two long axes.
     """
     rot = _rotation(socket_pose[3:])
-    local = rot.T @ (np.asarray(peg_pose[:3]) - np.asarray(socket_pose[:3]))
-    gap = abs(local[0]) - PEG_HALF_LENGTH_M - PIN_HALF_LENGTH_M
-    lateral = float(np.hypot(local[1], local[2]))
-    cos = abs(float(_rotation(peg_pose[3:])[:, 0] @ rot[:, 0]))
-    angle = float(np.rad2deg(np.arccos(min(1.0, cos))))
+    centre = rot.T @ (np.asarray(peg_pose[:3], dtype=float) - np.asarray(socket_pose[:3], dtype=float))
+    axis = rot.T @ _rotation(peg_pose[3:])[:, 0]
+    side = 1.0 if centre[0] >= 0 else -1.0
+    axis = axis * (side if axis[0] >= 0 else -side)  # the axis pointing from the socket out to the peg
+    end = centre - PEG_HALF_LENGTH_M * axis
+    gap = side * end[0] - PIN_HALF_LENGTH_M
+    lateral = float(np.hypot(end[1], end[2]))
+    angle = float(np.rad2deg(np.arccos(min(1.0, abs(axis[0])))))
     return float(gap), lateral, angle
 
 

@@ -151,7 +151,9 @@ def _metric_cell(value) -> str | None:
         return f"{value:.3f}" if math.isfinite(value) else None
     if not isinstance(value, dict):
         return None
-    point = next((value[k] for k in ("point", "value", "mean") if isinstance(value.get(k), int | float)), None)
+    point = next(
+        (value[k] for k in ("point", "value", "mean") if isinstance(value.get(k), int | float)), None
+    )
     if point is None:
         return None
     low, high = value.get("ci_low", value.get("low")), value.get("ci_high", value.get("high"))
@@ -194,8 +196,10 @@ def _results(path: Path, root: Path, task: str) -> dict:
         return f"{name} ({e.get('dataset')})" if several else name
 
     base = [e for e in entries if e.get("noise", first) == first]
-    rows = [{"detector": label(e), "cells": {k: _metric_cell(e["aggregated"].get(k)) for k, _ in RESULT_METRICS}}
-            for e in base]
+    rows = [
+        {"detector": label(e), "cells": {k: _metric_cell(e["aggregated"].get(k)) for k, _ in RESULT_METRICS}}
+        for e in base
+    ]
     columns = [(key, header) for key, header in RESULT_METRICS if any(r["cells"][key] for r in rows)]
     ladder = []
     if len(levels) > 1:
@@ -204,8 +208,15 @@ def _results(path: Path, root: Path, task: str) -> dict:
             cells = [_metric_cell(at.get(level, {}).get("fs_recall")) or "n/a" for level in levels]
             ladder.append({"detector": label(e), "cells": cells})
     n_test = next((e["aggregated"]["n_test"] for e in base if e["aggregated"].get("n_test")), None)
-    return {"path": path.name, "rows": rows, "columns": columns, "n_test": n_test, "noise": first,
-            "levels": levels, "ladder": ladder}
+    return {
+        "path": path.name,
+        "rows": rows,
+        "columns": columns,
+        "n_test": n_test,
+        "noise": first,
+        "levels": levels,
+        "ladder": ladder,
+    }
 
 
 def gather(root: str | Path, results: str | Path | None = None, repo_id: str = "") -> dict:
@@ -235,7 +246,9 @@ def gather(root: str | Path, results: str | Path | None = None, repo_id: str = "
     if not task:
         raise ValueError(f"{root / 'meta' / 'silentfail_build.json'} names no task")
     splits = _split_ranges(info.get("splits", {}))
-    episodes = pd.concat(pd.read_parquet(p, columns=["length"]) for p in sorted(root.glob("meta/episodes/*/*.parquet")))
+    episodes = pd.concat(
+        pd.read_parquet(p, columns=["length"]) for p in sorted(root.glob("meta/episodes/*/*.parquet"))
+    )
     lengths = sorted(set(episodes["length"].astype(int)))
     attempts_path = root / "meta" / "attempts.parquet"
     composition, observed = None, []
@@ -249,7 +262,10 @@ def gather(root: str | Path, results: str | Path | None = None, repo_id: str = "
                 f"{info['total_episodes']} episodes"
             )
     videos = [
-        {"key": key, **{k.split(".")[-1]: v for k, v in (spec.get("info") or {}).items() if k.startswith("video.")}}
+        {
+            "key": key,
+            **{k.split(".")[-1]: v for k, v in (spec.get("info") or {}).items() if k.startswith("video.")},
+        }
         for key, spec in features.items()
         if spec.get("dtype") == "video"
     ]
@@ -258,7 +274,12 @@ def gather(root: str | Path, results: str | Path | None = None, repo_id: str = "
         "task": task,
         "info": info,
         "features": [
-            {"key": key, "dtype": spec["dtype"], "shape": tuple(spec.get("shape") or ()), "names": spec.get("names")}
+            {
+                "key": key,
+                "dtype": spec["dtype"],
+                "shape": tuple(spec.get("shape") or ()),
+                "names": spec.get("names"),
+            }
             for key, spec in features.items()
         ],
         "videos": videos,

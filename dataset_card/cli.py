@@ -1,4 +1,4 @@
-"""``silentfail card``, ``push`` and ``filter``: the dataset card, the Hub upload, clean training data.
+r"""``silentfail card``, ``push`` and ``filter``: the dataset card, the Hub upload, clean training data.
 
 Usage examples::
 
@@ -25,7 +25,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     card = subparsers.add_parser("card", help="write the dataset card README.md from the data")
     card.add_argument("--root", required=True, help="dataset root")
     card.add_argument("--results", default="", help="eval results.json with baseline results")
-    card.add_argument("--repo-id", default="", help="Hub repo id for the loading snippets (default: the build's)")
+    card.add_argument(
+        "--repo-id", default="", help="Hub repo id for the loading snippets (default: the build's)"
+    )
     card.set_defaults(func=run_card)
 
     push = subparsers.add_parser("push", help="upload the dataset and its card to the Hugging Face Hub")
@@ -39,7 +41,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     filt.add_argument("--predictions", required=True, help="episode_index,score file (.csv or .parquet)")
     filt.add_argument("--out", required=True, help="new dataset root (must not exist)")
     filt.add_argument("--threshold", type=float, default=0.5, help="remove episodes with score >= this")
-    filt.add_argument("--repo-id", default="", help="repo id of the new dataset (default: source's + _filtered)")
+    filt.add_argument(
+        "--repo-id", default="", help="repo id of the new dataset (default: source's + _filtered)"
+    )
     filt.set_defaults(func=run_filter)
 
 
@@ -64,14 +68,18 @@ def run_filter(args: argparse.Namespace) -> int:
     from .filter import FilterConfig, episodes_arg, filter_dataset
 
     config = FilterConfig(
-        root=args.root, predictions=args.predictions, out=args.out, threshold=args.threshold, repo_id=args.repo_id
+        root=args.root,
+        predictions=args.predictions,
+        out=args.out,
+        threshold=args.threshold,
+        repo_id=args.repo_id,
     )
     result = filter_dataset(config)
     n_total = len(result.kept) + len(result.removed)
     print(
         f"wrote {result.out} ({result.repo_id}): kept {len(result.kept)} of {n_total} episodes, removed "
-        f"{len(result.removed)} scored >= {config.threshold} ({result.n_unscored} kept episodes were not scored); "
-        f"kept source episodes, for --dataset.episodes on {config.root}:"
+        f"{len(result.removed)} scored >= {config.threshold} ({result.n_unscored} kept episodes were not "
+        f"scored); kept source episodes, for --dataset.episodes on {config.root}:"
     )
     print(episodes_arg(result.kept))
     return 0

@@ -109,10 +109,16 @@ def filter_dataset(config: FilterConfig) -> FilterResult:
     n_episodes = int(info["total_episodes"])
     unknown = sorted(set(predictions["episode_index"]) - set(range(n_episodes)))
     if unknown:
-        raise ValueError(f"{config.predictions}: episode(s) {unknown[:5]} are not in {root} ({n_episodes} episodes)")
-    removed = sorted(int(i) for i in predictions.loc[predictions["score"] >= config.threshold, "episode_index"])
+        raise ValueError(
+            f"{config.predictions}: episode(s) {unknown[:5]} are not in {root} ({n_episodes} episodes)"
+        )
+    removed = sorted(
+        int(i) for i in predictions.loc[predictions["score"] >= config.threshold, "episode_index"]
+    )
     if not removed:
-        raise ValueError(f"no episode scores >= {config.threshold}, so nothing would be removed; train on {root}")
+        raise ValueError(
+            f"no episode scores >= {config.threshold}, so nothing would be removed; train on {root}"
+        )
     removed_set = set(removed)
     kept = [i for i in range(n_episodes) if i not in removed_set]
     if not kept:

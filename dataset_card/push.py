@@ -42,10 +42,9 @@ class PushConfig:
 
 
 def _hub_offline() -> bool:
-    from huggingface_hub import constants
-
-    flag = os.environ.get("HF_HUB_OFFLINE", "").strip().upper() in ("1", "ON", "YES", "TRUE")
-    return bool(constants.HF_HUB_OFFLINE) or flag
+    # Read the variable now: huggingface_hub reads it once at import. Offline mode set any other way
+    # still stops the push, as the OfflineModeIsEnabled error of the whoami call below.
+    return os.environ.get("HF_HUB_OFFLINE", "").strip().upper() in ("1", "ON", "YES", "TRUE")
 
 
 def check_card(root: str | Path, repo_id: str) -> Path:
@@ -62,9 +61,14 @@ def check_card(root: str | Path, repo_id: str) -> Path:
         raise FileNotFoundError(f"no dataset card at {path}; run `silentfail card --root {root}` first")
     text = path.read_text()
     if not DatasetCard(text).data.to_dict().get("configs"):
-        raise ValueError(f"{path} has no `configs` metadata, so load_dataset would fail; rerun `silentfail card`")
+        raise ValueError(
+            f"{path} has no `configs` metadata, so load_dataset would fail; rerun `silentfail card`"
+        )
     if f'"{repo_id}"' not in text:
-        raise ValueError(f"{path} was rendered for another repo id; run `silentfail card --root {root} --repo-id {repo_id}`")
+        raise ValueError(
+            f"{path} was rendered for another repo id; "
+            f"run `silentfail card --root {root} --repo-id {repo_id}`"
+        )
     return path
 
 
@@ -120,7 +124,10 @@ def push(config: PushConfig) -> str:
     dataset.push_to_hub(tags=TAGS, license=LICENSE, private=config.private, tag_version=False)
     api = HfApi(token=token)
     api.upload_file(
-        path_or_fileobj=str(card), path_in_repo="README.md", repo_id=config.repo_id, repo_type="dataset",
+        path_or_fileobj=str(card),
+        path_in_repo="README.md",
+        repo_id=config.repo_id,
+        repo_type="dataset",
         commit_message="silentfail dataset card",
     )
     with contextlib.suppress(RevisionNotFoundError):

@@ -1,4 +1,4 @@
-"""``silentfail eval``: the paper's detectors, tables and figures for one or more built datasets.
+r"""``silentfail eval``: the paper's detectors, tables and figures for one or more built datasets.
 
 Usage examples::
 
@@ -30,18 +30,36 @@ def register(subparsers) -> argparse.ArgumentParser:
     from .config import DEFAULT_NOISE
 
     parser = subparsers.add_parser(
-        "eval", help="evaluate false-success detectors on built datasets",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        "eval",
+        help="evaluate false-success detectors on built datasets",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument("--root", action="append", required=True, metavar="DIR",
-                        help="dataset root (repeat for several tasks or seeds; a Hub repo id also works)")
+    parser.add_argument(
+        "--root",
+        action="append",
+        required=True,
+        metavar="DIR",
+        help="dataset root (repeat for several tasks or seeds; a Hub repo id also works)",
+    )
     parser.add_argument("--out", required=True, metavar="OUT", help="output directory")
-    parser.add_argument("--noise", default=",".join(DEFAULT_NOISE), metavar="LEVELS",
-                        help="comma-separated sensor-noise levels: clean, quantized, or a velocity sigma in "
-                             "rad/s (default: %(default)s)")
-    parser.add_argument("--detector", action="append", default=[], metavar="FILE.py:CLASS",
-                        help="an extra detector class to evaluate (repeatable)")
-    parser.add_argument("--seed", type=int, default=42, help="classifier, noise and bootstrap seed (default: 42)")
+    parser.add_argument(
+        "--noise",
+        default=",".join(DEFAULT_NOISE),
+        metavar="LEVELS",
+        help="comma-separated sensor-noise levels: clean, quantized, or a velocity sigma in "
+        "rad/s (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--detector",
+        action="append",
+        default=[],
+        metavar="FILE.py:CLASS",
+        help="an extra detector class to evaluate (repeatable)",
+    )
+    parser.add_argument(
+        "--seed", type=int, default=42, help="classifier, noise and bootstrap seed (default: 42)"
+    )
     parser.add_argument("--n-bootstrap", type=int, default=1000, help="bootstrap resamples (default: 1000)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument("--overwrite", action="store_true", help="replace results already in OUT")
@@ -78,12 +96,17 @@ def run_eval(args: argparse.Namespace) -> int:
     results = evaluate(cfg)
     first = results["noise_levels"][0]["name"]
     headline = {
-        f"{e['dataset']}/{e['detector']}": e["aggregated"]["fs_recall"]["value"]
-        for e in results["per_task"] if e["noise"] == first
+        f"{e['dataset']}/{e['detector']}": e["aggregated"]["fs_recall"]["point"]
+        for e in results["per_task"]
+        if e["noise"] == first
     }
     headline = {k: (round(v, 4) if math.isfinite(v) else None) for k, v in headline.items()}
     out = Path(cfg.out)
-    summary = {"results": str(out / "results.json"), "report": str(out / "report.md"), "fs_recall": headline,
-               "seconds": round(results["timing_s"]["total"], 2)}
+    summary = {
+        "results": str(out / "results.json"),
+        "report": str(out / "report.md"),
+        "fs_recall": headline,
+        "seconds": round(results["timing_s"]["total"], 2),
+    }
     print(json.dumps(summary))
     return 0

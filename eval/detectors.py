@@ -38,8 +38,12 @@ def _one_thread():
     return threadpool_limits(limits=1, user_api="openmp")
 
 
-def _is_episodes(X) -> bool:
-    return isinstance(X, (list, tuple)) and len(X) > 0 and all(isinstance(e, Episode) for e in X)
+def _is_episodes(episodes) -> bool:
+    return (
+        isinstance(episodes, (list, tuple))
+        and len(episodes) > 0
+        and all(isinstance(e, Episode) for e in episodes)
+    )
 
 
 class Detector(ClassifierMixin, BaseEstimator):
@@ -78,15 +82,15 @@ class Detector(ClassifierMixin, BaseEstimator):
         found = feature_blocks(episodes, self.blocks)
         return np.hstack([found[b] for b in self.blocks])
 
-    def _features(self, X) -> np.ndarray:
-        return self.featurize(list(X)) if _is_episodes(X) else X
+    def _features(self, episodes) -> np.ndarray:
+        return self.featurize(list(episodes)) if _is_episodes(episodes) else episodes
 
-    def fit(self, X, y):
+    def fit(self, episodes, y):
         """Fit on episodes (or a feature array) and labels.
 
         Args:
-            X: ``n`` episodes, or an (n, n_features) array.
-            y: (n,) labels; 1 marks a false success.
+            episodes: ``n`` episodes, or an (n, n_features) array.
+            y: (n,) labels; 1 marks a false success (scikit-learn requires the name ``y``).
 
         Returns:
             self.
@@ -99,24 +103,26 @@ class Detector(ClassifierMixin, BaseEstimator):
         from sklearn.utils.multiclass import check_classification_targets
         from sklearn.utils.validation import validate_data
 
-        X, y = validate_data(self, self._features(X), y, ensure_all_finite="allow-nan")
+        features, y = validate_data(self, self._features(episodes), y, ensure_all_finite="allow-nan")
         check_classification_targets(y)
         self.classes_, y_index = np.unique(y, return_inverse=True)
         self.model_ = None
         if len(self.classes_) > 1:
             model = HistGradientBoostingClassifier(
-                class_weight="balanced", max_iter=self.max_iter, random_state=check_random_state(self.random_state)
+                class_weight="balanced",
+                max_iter=self.max_iter,
+                random_state=check_random_state(self.random_state),
             )
             with _one_thread():
-                self.model_ = model.fit(X, y_index)
+                self.model_ = model.fit(features, y_index)
         self.n_iter_ = self.model_.n_iter_ if self.model_ is not None else 0
         return self
 
-    def predict_proba(self, X) -> np.ndarray:
+    def predict_proba(self, episodes) -> np.ndarray:
         """Class probabilities in ``classes_`` order.
 
         Args:
-            X: ``n`` episodes, or an (n, n_features) array.
+            episodes: ``n`` episodes, or an (n, n_features) array.
 
         Returns:
             (n, n_classes) probabilities.
@@ -124,17 +130,17 @@ class Detector(ClassifierMixin, BaseEstimator):
         from sklearn.utils.validation import check_is_fitted, validate_data
 
         check_is_fitted(self)
-        X = validate_data(self, self._features(X), reset=False, ensure_all_finite="allow-nan")
+        features = validate_data(self, self._features(episodes), reset=False, ensure_all_finite="allow-nan")
         if self.model_ is None:
-            return np.ones((X.shape[0], 1))
+            return np.ones((features.shape[0], 1))
         with _one_thread():
-            return self.model_.predict_proba(X)
+            return self.model_.predict_proba(features)
 
-    def predict(self, X) -> np.ndarray:
-        """Predicted labels; with two classes, the second wins at probability >= ``THRESHOLD``."""
-        proba = self.predict_proba(X)
+    def predict(self, episodes) -> np.ndarray:
+        """Predicted labels: the most probable class (with two, the second above ``THRESHOLD``)."""
+        proba = self.predict_proba(episodes)
         if proba.shape[1] == 2:
-            return self.classes_[(proba[:, 1] >= THRESHOLD).astype(int)]
+            return self.classes_[(proba[:, 1] > THRESHOLD).astype(int)]
         return self.classes_[np.argmax(proba, axis=1)]
 
     def __sklearn_tags__(self):
@@ -187,17 +193,17 @@ def detector_name(detector) -> str:
     return getattr(detector, "name", "") or type(detector).__name__
 
 
-def false_success_score(detector, X) -> np.ndarray:
+def false_success_score(detector, episodes) -> np.ndarray:
     """The fitted detector's probability of a false success (label 1) for each episode.
 
     Args:
         detector: A fitted detector.
-        X: ``n`` episodes, or the feature array the detector was fit on.
+        episodes: ``n`` episodes, or the feature array the detector was fit on.
 
     Returns:
         (n,) scores in [0, 1]; 0 everywhere when the detector never saw a false success.
     """
-    proba = np.asarray(detector.predict_proba(X), dtype=float)
+    proba = np.asarray(detector.predict_proba(episodes), dtype=float)
     classes = [int(c) for c in np.asarray(detector.classes_).ravel()]
     return proba[:, classes.index(1)] if 1 in classes else np.zeros(proba.shape[0])
 
@@ -234,6 +240,8 @@ def load_detector(spec: str) -> type:
             del sys.modules[module_name]
             raise
     cls = getattr(module, class_name, None)
-    if not isinstance(cls, type) or not all(callable(getattr(cls, m, None)) for m in ("fit", "predict_proba")):
+    if not isinstance(cls, type) or not all(
+        callable(getattr(cls, m, None)) for m in ("fit", "predict_proba")
+    ):
         raise ValueError(f"{spec!r} must name a class with fit and predict_proba, got {cls!r}")
     return cls

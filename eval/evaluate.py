@@ -7,6 +7,7 @@ over test episodes. Diagnostics (Cohen's d per feature, window and joint) use ev
 
 from __future__ import annotations
 
+import hashlib
 import json
 import logging
 import math
@@ -18,8 +19,15 @@ import numpy as np
 
 from . import metrics
 from .config import EvalConfig
-from .detectors import BUILTIN_DETECTORS, Detector, EpisodeIndexDetector, ProprioDetector, detector_name
-from .detectors import false_success_score, load_detector
+from .detectors import (
+    BUILTIN_DETECTORS,
+    Detector,
+    EpisodeIndexDetector,
+    ProprioDetector,
+    detector_name,
+    false_success_score,
+    load_detector,
+)
 from .features import feature_blocks, feature_names, joint_rms, stack_channel, window_features
 from .load import TaskData, load_task
 from .noise import NoiseLevel, apply_level, parse_level
@@ -47,15 +55,20 @@ def aggregate(y_true: np.ndarray, score: np.ndarray, cfg: EvalConfig) -> dict:
         cfg: The run (bootstrap size, confidence and seed).
 
     Returns:
-        ``{metric: {"value", "low", "high"}}`` plus the test counts.
+        ``{metric: {"point", "ci_low", "ci_high"}}`` (the leaderboard's shape) plus the test counts.
     """
     out: dict = {"n_test": int(len(y_true)), "n_false_success": int(np.sum(y_true))}
     for key, (fn, kwargs) in METRICS.items():
         point, low, high = metrics.bootstrap_ci(
-            fn, y_true, score, n_resamples=cfg.n_bootstrap, confidence=cfg.confidence, random_state=cfg.seed,
+            fn,
+            y_true,
+            score,
+            n_resamples=cfg.n_bootstrap,
+            confidence=cfg.confidence,
+            random_state=cfg.seed,
             **kwargs,
         )
-        out[key] = {"value": point, "low": low, "high": high}
+        out[key] = {"point": point, "ci_low": low, "ci_high": high}
     return out
 
 
@@ -68,25 +81,30 @@ def _instantiate(cls: type, seed: int):
 
 def _inputs(detector, episodes: list, blocks: dict):
     """Feature matrix for built-in block detectors (shared, computed once), else the episodes."""
-    if isinstance(detector, Detector) and type(detector).featurize is Detector.featurize:
-        if detector.blocks and set(detector.blocks) <= set(blocks):
-            return np.hstack([blocks[b] for b in detector.blocks])
+    builtin = isinstance(detector, Detector) and type(detector).featurize is Detector.featurize
+    if builtin and detector.blocks and set(detector.blocks) <= set(blocks):
+        return np.hstack([blocks[b] for b in detector.blocks])
     return episodes
 
 
-def _take(X, idx: np.ndarray):
-    return X[idx] if isinstance(X, np.ndarray) else [X[i] for i in idx]
+def _take(inputs, idx: np.ndarray):
+    return inputs[idx] if isinstance(inputs, np.ndarray) else [inputs[i] for i in idx]
 
 
-def run_detector(detector, X, data: TaskData) -> tuple[np.ndarray, float]:
+def run_detector(detector, inputs, data: TaskData) -> tuple[np.ndarray, float]:
     """Fit on the train split, score the test split.
+
+    Args:
+        detector: An unfitted detector.
+        inputs: All episodes of ``data``, or their (n, n_features) feature matrix.
+        data: The dataset (split and labels).
 
     Returns:
         ``(score, seconds)``: (n_test,) false-success scores and the fit-and-score time.
     """
     start = time.perf_counter()
-    detector.fit(_take(X, data.train), data.y[data.train])
-    score = false_success_score(detector, _take(X, data.test))
+    detector.fit(_take(inputs, data.train), data.y[data.train])
+    score = false_success_score(detector, _take(inputs, data.test))
     return score, time.perf_counter() - start
 
 
@@ -107,17 +125,25 @@ def diagnostics(episodes: list, y: np.ndarray, blocks: dict) -> dict:
         w = windows[:, k]
         mean_true = float(w[true].mean()) if true.any() else math.nan
         mean_false = float(w[false].mean()) if false.any() else math.nan
-        per_window.append({
-            "window": f"t{k * steps:03d}-{(k + 1) * steps:03d}", "mean_true": mean_true,
-            "mean_false": mean_false, "abs_gap": abs(mean_true - mean_false), "d": metrics.cohens_d(w[true], w[false]),
-        })
+        per_window.append(
+            {
+                "window": f"t{k * steps:03d}-{(k + 1) * steps:03d}",
+                "mean_true": mean_true,
+                "mean_false": mean_false,
+                "abs_gap": abs(mean_true - mean_false),
+                "d": metrics.cohens_d(w[true], w[false]),
+            }
+        )
     names = episodes[0].joint_names
     rms = joint_rms(velocity, arm)
-    per_joint = [{"joint": names[j], "d": metrics.cohens_d(rms[true, i], rms[false, i])} for i, j in enumerate(arm)]
+    per_joint = [
+        {"joint": names[j], "d": metrics.cohens_d(rms[true, i], rms[false, i])} for i, j in enumerate(arm)
+    ]
     columns = feature_names(names, arm)
     per_feature = [
         {"block": b, "feature": name, "d": metrics.cohens_d(blocks[b][true, i], blocks[b][false, i])}
-        for b in blocks for i, name in enumerate(columns[b])
+        for b in blocks
+        for i, name in enumerate(columns[b])
     ]
     return {"per_window": per_window, "per_joint": per_joint, "per_feature": per_feature}
 
@@ -131,16 +157,22 @@ def controls(data: TaskData, blocks: dict, cfg: EvalConfig) -> dict:
     from sklearn.model_selection import StratifiedKFold, cross_val_predict
 
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
-    shuffled = ProprioDetector(random_state=cfg.seed).fit(blocks["proprio"][data.train], rng.permutation(data.y[data.train]))
+    shuffled = ProprioDetector(random_state=cfg.seed).fit(
+        blocks["proprio"][data.train], rng.permutation(data.y[data.train])
+    )
     y_test = data.y[data.test]
-    out = {"shuffled_labels": aggregate(y_test, false_success_score(shuffled, blocks["proprio"][data.test]), cfg)}
+    out = {
+        "shuffled_labels": aggregate(y_test, false_success_score(shuffled, blocks["proprio"][data.test]), cfg)
+    }
     y_train = data.y[data.train]
     n_splits = min(5, int(np.bincount(y_train, minlength=2).min()))
     cv_auroc = math.nan
     if n_splits >= 2:
         index = blocks["episode_index"][data.train]
         cv = StratifiedKFold(n_splits, shuffle=True, random_state=cfg.seed)
-        proba = cross_val_predict(EpisodeIndexDetector(random_state=cfg.seed), index, y_train, cv=cv, method="predict_proba")
+        proba = cross_val_predict(
+            EpisodeIndexDetector(random_state=cfg.seed), index, y_train, cv=cv, method="predict_proba"
+        )
         cv_auroc = metrics.auroc(y_train, proba[:, 1])
     out["leak_audit_train_cv_auroc"] = cv_auroc
     return out
@@ -167,10 +199,16 @@ def across_seeds(per_task: list[dict]) -> list[dict]:
     for (task, slip, detector, noise), entries in groups.items():
         if len(entries) < 2:
             continue
-        row = {"task": task, "slip": slip, "detector": detector, "noise": noise,
-               "datasets": [e["dataset"] for e in entries], "metrics": {}}
+        row = {
+            "task": task,
+            "slip": slip,
+            "detector": detector,
+            "noise": noise,
+            "datasets": [e["dataset"] for e in entries],
+            "metrics": {},
+        }
         for key in METRICS:
-            values = np.array([e["aggregated"][key]["value"] for e in entries], float)
+            values = np.array([e["aggregated"][key]["point"] for e in entries], float)
             values = values[np.isfinite(values)]
             row["metrics"][key] = {
                 "mean": float(values.mean()) if values.size else math.nan,
@@ -190,18 +228,29 @@ def _evaluate_dataset(name: str, data: TaskData, levels: list[NoiseLevel], class
     notes = []
     if len(np.unique(y_test)) < 2:
         kind = "false" if y_test[0] else "true"
-        notes.append(f"{name}: the test split holds only {kind} successes, so AUROC, precision at 95% recall "
-                     "and one of the two recalls are undefined (NaN).")
+        notes.append(
+            f"{name}: the test split holds only {kind} successes, so AUROC, precision at 95% recall "
+            "and one of the two recalls are undefined (NaN)."
+        )
     if len(np.unique(data.y[data.train])) < 2:
         notes.append(f"{name}: the train split holds a single class; detectors predict it everywhere.")
     static = feature_blocks(data.episodes, ("vision", "episode_index"))  # sensor noise leaves these alone
     summary = {
-        "name": name, "root": data.root, "task": data.task, "seed": data.seed, "slip": data.slip,
-        "n_episodes": len(data.episodes), "n_train": len(data.train), "n_test": len(data.test),
-        "composition": composition(data), "diagnostics": {}, "notes": notes,
+        "name": name,
+        "root": data.root,
+        "task": data.task,
+        "seed": data.seed,
+        "slip": data.slip,
+        "n_episodes": len(data.episodes),
+        "n_train": len(data.train),
+        "n_test": len(data.test),
+        "composition": composition(data),
+        "diagnostics": {},
+        "notes": notes,
     }
     per_task = []
-    done = {}  # (class, feature bytes) -> result: a detector whose features a level leaves unchanged is not refit
+    # (class, feature hash) -> result: a detector whose features a noise level leaves alone is not refit.
+    done = {}
     for level in levels:
         episodes = apply_level(data.episodes, level, cfg.seed)
         blocks = {**feature_blocks(episodes, ("proprio", "effort")), **static}
@@ -211,18 +260,29 @@ def _evaluate_dataset(name: str, data: TaskData, levels: list[NoiseLevel], class
             summary["controls"]["noise"] = level.name
         for cls in classes:
             detector = _instantiate(cls, cfg.seed)
-            X = _inputs(detector, episodes, blocks)
-            key = (cls, X.tobytes()) if isinstance(X, np.ndarray) else None
-            if key not in done or key is None:
-                done[key] = run_detector(detector, X, data)
+            inputs = _inputs(detector, episodes, blocks)
+            key = (
+                (cls, hashlib.sha1(inputs.tobytes()).hexdigest()) if isinstance(inputs, np.ndarray) else None
+            )
+            if key is None or key not in done:
+                done[key] = run_detector(detector, inputs, data)
             score, seconds = done[key]
-            per_task.append({
-                "dataset": name, "task": data.task, "slip": data.slip, "seed": data.seed,
-                "detector": detector_name(detector), "noise": level.name, "fit_score_s": seconds,
-                "aggregated": aggregate(y_test, score, cfg),
-                "per_episode": [{"episode_index": data.episodes[i].episode_index, "score": float(s)}
-                                for i, s in zip(data.test, score, strict=True)],
-            })
+            per_task.append(
+                {
+                    "dataset": name,
+                    "task": data.task,
+                    "slip": data.slip,
+                    "seed": data.seed,
+                    "detector": detector_name(detector),
+                    "noise": level.name,
+                    "fit_score_s": seconds,
+                    "aggregated": aggregate(y_test, score, cfg),
+                    "per_episode": [
+                        {"episode_index": data.episodes[i].episode_index, "score": float(s)}
+                        for i, s in zip(data.test, score, strict=True)
+                    ],
+                }
+            )
         logger.info("%s: noise %s done", name, level.name)
     return summary, per_task
 
@@ -300,10 +360,13 @@ def evaluate(cfg: EvalConfig) -> dict:
     load_s = time.perf_counter() - start
     results = {
         "config": cfg.to_dict(),
-        "noise_levels": [{"name": lv.name, "sigma_rad_s": lv.sigma_rad_s, "description": lv.description}
-                         for lv in levels],
+        "noise_levels": [
+            {"name": lv.name, "sigma_rad_s": lv.sigma_rad_s, "description": lv.description} for lv in levels
+        ],
         "detectors": [detector_name(_instantiate(c, cfg.seed)) for c in classes],
-        "datasets": [], "per_task": [], "notes": [],
+        "datasets": [],
+        "per_task": [],
+        "notes": [],
     }
     for name, data in zip(dataset_names(datasets), datasets, strict=True):
         summary, per_task = _evaluate_dataset(name, data, levels, classes, cfg)

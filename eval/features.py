@@ -1,5 +1,7 @@
-"""Detector features as pure functions of recorded arrays: the paper's 39 proprioceptive features,
-their effort counterpart, the vision centroid and area, and the per-window diagnostic feature.
+"""Detector features as pure functions of recorded arrays.
+
+The paper's 39 proprioceptive features, their effort counterpart, the vision centroid and area, and
+the per-window diagnostic feature.
 
 Every array function accepts leading batch axes, so one call featurizes a whole dataset stacked as
 (n_episodes, T, 14).
@@ -93,7 +95,9 @@ def joint_rms(velocity: np.ndarray, arm_indices: Sequence[int]) -> np.ndarray:
     return np.sqrt(np.mean(np.square(np.asarray(velocity, float)[..., list(arm_indices)]), axis=-2))
 
 
-def window_features(velocity: np.ndarray, arm_indices: Sequence[int], window_steps: int = WINDOW_STEPS) -> np.ndarray:
+def window_features(
+    velocity: np.ndarray, arm_indices: Sequence[int], window_steps: int = WINDOW_STEPS
+) -> np.ndarray:
     """Per-window feature of Table III: mean joint-speed in the window over the episode's peak speed.
 
     Joint speed is the per-step norm of the arm joints' velocity. Dividing by the episode's own peak
@@ -113,7 +117,9 @@ def window_features(velocity: np.ndarray, arm_indices: Sequence[int], window_ste
     speed = np.linalg.norm(np.asarray(velocity, float)[..., list(arm_indices)], axis=-1)
     n_windows = speed.shape[-1] // window_steps
     if n_windows < 1:
-        raise ValueError(f"window_steps must be <= the episode length {speed.shape[-1]}, got {window_steps!r}")
+        raise ValueError(
+            f"window_steps must be <= the episode length {speed.shape[-1]}, got {window_steps!r}"
+        )
     peak = speed.max(axis=-1, keepdims=True)
     windows = speed[..., : n_windows * window_steps].reshape(*speed.shape[:-1], n_windows, window_steps)
     return np.divide(windows.mean(axis=-1), peak, out=np.zeros(windows.shape[:-1]), where=peak > 0)
@@ -189,7 +195,9 @@ def feature_blocks(
     if "effort" in names:
         out["effort"] = joint_stat_features(stack_channel(episodes, "effort"), arm)
     if "vision" in names:
-        out["vision"] = vision if vision is not None else np.stack([vision_features(ep.final_frame) for ep in episodes])
+        out["vision"] = (
+            vision if vision is not None else np.stack([vision_features(ep.final_frame) for ep in episodes])
+        )
     if "episode_index" in names:
         out["episode_index"] = np.array([[float(ep.episode_index)] for ep in episodes])
     return out

@@ -48,14 +48,20 @@ def fig_recall_by_modality(results: dict):
             if e is None:
                 continue
             m = e["aggregated"]["fs_recall"]
-            v, lo, hi = _value(m["value"]), _value(m["low"]), _value(m["high"])
+            v, lo, hi = _value(m["point"]), _value(m["ci_low"]), _value(m["ci_high"])
             x.append(i + (j - (len(detectors) - 1) / 2) * width)
             y.append(v)
             err[0].append(0 if math.isnan(lo) else v - lo)
             err[1].append(0 if math.isnan(hi) else hi - v)
             paper = PAPER_TABLE_II.get((e["task"], det))
             if paper and not e["slip"]:
-                ax.plot(x[-1], paper["fs_recall"], "k_", markersize=14, label="paper" if j == 0 and i == 0 else None)
+                ax.plot(
+                    x[-1],
+                    paper["fs_recall"],
+                    "k_",
+                    markersize=14,
+                    label="paper" if j == 0 and i == 0 else None,
+                )
         ax.bar(x, y, width, yerr=err, capsize=3, label=det)
     ax.set_xticks(range(len(datasets)), datasets)
     ax.set_ylim(0, 1.05)
@@ -108,13 +114,16 @@ def fig_recall_vs_noise(results: dict):
     fig, axes = plt.subplots(1, len(datasets), figsize=(4.5 * len(datasets), 4), squeeze=False, sharey=True)
     for ax, ds in zip(axes[0], datasets, strict=True):
         for det in results["detectors"]:
-            rows = {e["noise"]: e["aggregated"]["fs_recall"] for e in results["per_task"]
-                    if e["dataset"] == ds and e["detector"] == det}
+            rows = {
+                e["noise"]: e["aggregated"]["fs_recall"]
+                for e in results["per_task"]
+                if e["dataset"] == ds and e["detector"] == det
+            }
             if not rows:
                 continue
-            y = np.array([_value(rows[lv]["value"]) for lv in levels])
-            lo = np.array([_value(rows[lv]["low"]) for lv in levels])
-            hi = np.array([_value(rows[lv]["high"]) for lv in levels])
+            y = np.array([_value(rows[lv]["point"]) for lv in levels])
+            lo = np.array([_value(rows[lv]["ci_low"]) for lv in levels])
+            hi = np.array([_value(rows[lv]["ci_high"]) for lv in levels])
             (line,) = ax.plot(levels, y, "o-", label=det)
             ax.fill_between(levels, lo, hi, color=line.get_color(), alpha=0.15)
         ax.set_title(ds)

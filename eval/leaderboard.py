@@ -110,8 +110,8 @@ def rank(entries: list[dict]) -> dict[str, list[dict]]:
         fingerprints = sorted({e["dataset"].get("fingerprint") for e in group}, key=str)
         if len(fingerprints) > 1:
             raise ValueError(
-                f"{task} results were scored on different test sets (fingerprints {', '.join(map(str, fingerprints))});"
-                " rescore them on one dataset"
+                f"{task} results were scored on different test sets (fingerprints "
+                f"{', '.join(map(str, fingerprints))}); rescore them on one dataset"
             )
         names = [e["submission"] for e in group]
         repeated = sorted({n for n in names if names.count(n) > 1})
@@ -134,9 +134,9 @@ def render_markdown(ranked: dict[str, list[dict]]) -> str:
     lines = [
         "# Leaderboard: false-success detection",
         "",
-        f"Ranked by **{PRIMARY_METRIC.replace('_', ' ')}** (ties: {TIEBREAK_METRIC}); see `eval/SUBMITTING.md`",
-        "for the format and why. Brackets give the 95 % bootstrap interval over the test episodes;",
-        "submissions whose intervals overlap are not separated by this test set.",
+        f"Ranked by **{PRIMARY_METRIC.replace('_', ' ')}** (ties: {TIEBREAK_METRIC}); see",
+        "`eval/SUBMITTING.md` for the format and why. Brackets give bootstrap intervals over the test",
+        "episodes; submissions whose intervals overlap are not separated by this test set.",
     ]
     for task, group in ranked.items():
         dataset = group[0]["dataset"]
@@ -145,8 +145,9 @@ def render_markdown(ranked: dict[str, list[dict]]) -> str:
             "",
             f"## {task}",
             "",
-            f"{dataset.get('n_episodes', '?')} test episodes, {dataset.get('n_false_success', '?')} false successes; "
-            f"{round(100 * confidence)} % intervals; ground truth `{str(dataset.get('fingerprint', ''))[:12]}`.",
+            f"{dataset.get('n_episodes', '?')} test episodes, {dataset.get('n_false_success', '?')} false "
+            f"successes; {round(100 * confidence)} % intervals; "
+            f"ground truth `{str(dataset.get('fingerprint', ''))[:12]}`.",
             "",
             "| Rank | Submission | " + " | ".join(header for _, header in COLUMNS) + " |",
             "|---:|---|" + "---|" * len(COLUMNS),

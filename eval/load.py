@@ -182,17 +182,48 @@ def _decode_pyav(path: Path, timestamps_s: list[float], fps: int) -> list[np.nda
     return frames
 
 
+def check_layout(root: Path, info: dict) -> tuple[list[str], dict]:
+    """Check that a dataset has what eval reads, before any data is loaded.
+
+    Args:
+        root: Dataset root.
+        info: Its ``meta/info.json`` contents (``features`` and ``splits`` are read).
+
+    Returns:
+        ``(joint_names, build_config)``.
+
+    Raises:
+        FileNotFoundError: If the builder's attempts table or build config is missing.
+        ValueError: If a needed column, the joint names or the train/test split is missing.
+    """
+    features = info.get("features") or {}
+    missing = [k for k in REQUIRED_KEYS if k not in features]
+    if missing:
+        raise ValueError(f"dataset {root} lacks the columns {missing}; eval needs {list(REQUIRED_KEYS)}")
+    for extra in (BUILD_CONFIG_FILE, ATTEMPTS_FILE):
+        if not (root / extra).is_file():
+            raise FileNotFoundError(f"dataset {root} lacks {extra}, which the silentfail builder writes")
+    splits = info.get("splits") or {}
+    if "train" not in splits or "test" not in splits:
+        raise ValueError(f"meta/info.json of {root} must give 'train' and 'test' splits, got {splits!r}")
+    names = features[STATE_KEY].get("names")
+    names = next(iter(names.values())) if isinstance(names, dict) else names
+    if not names or len(names) != features[STATE_KEY]["shape"][0]:
+        raise ValueError(f"{STATE_KEY} in {root} must list one name per joint, got {names!r}")
+    build = json.loads((root / BUILD_CONFIG_FILE).read_text())
+    return list(names), build.get("config", build)  # the builder nests its BuildConfig under "config"
+
+
 def _open(source: str):
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     root = Path(source).expanduser()
     if root.is_dir():
-        if not (root / "meta" / "info.json").is_file():
+        info_file = root / "meta" / "info.json"
+        if not info_file.is_file():
             raise FileNotFoundError(f"{root} is not a LeRobot dataset root: meta/info.json is missing")
-        build_file = root / BUILD_CONFIG_FILE
-        build = json.loads(build_file.read_text()) if build_file.is_file() else {}
-        repo_id = build.get("config", build).get("repo_id")
-        return LeRobotDataset(repo_id or f"local/{root.name}", root=root)
+        _, build = check_layout(root, json.loads(info_file.read_text()))
+        return LeRobotDataset(build.get("repo_id") or f"local/{root.name}", root=root)
     if _REPO_ID.match(source):
         return LeRobotDataset(source)  # a Hub repo id: LeRobot downloads it
     raise FileNotFoundError(f"dataset root {source!r} is neither a directory nor a Hub repo id")
@@ -215,19 +246,8 @@ def load_task(source: str) -> TaskData:
 
     ds = _open(source)
     root = Path(ds.root)
-    features = ds.meta.features
-    missing = [k for k in REQUIRED_KEYS if k not in features]
-    if missing:
-        raise ValueError(f"dataset {root} lacks the columns {missing}; eval needs {list(REQUIRED_KEYS)}")
-    for extra in (BUILD_CONFIG_FILE, ATTEMPTS_FILE):
-        if not (root / extra).is_file():
-            raise FileNotFoundError(f"dataset {root} lacks {extra}, which the silentfail builder writes")
-    build = json.loads((root / BUILD_CONFIG_FILE).read_text())
-    build = build.get("config", build)  # the builder nests its BuildConfig under "config"
-    names = features[STATE_KEY].get("names")
-    names = next(iter(names.values())) if isinstance(names, dict) else names
-    if not names or len(names) != features[STATE_KEY]["shape"][0]:
-        raise ValueError(f"{STATE_KEY} in {root} must list one name per joint, got {names!r}")
+    splits = ds.meta.info.splits
+    names, build = check_layout(root, {"features": ds.meta.features, "splits": splits})
 
     table = ds.hf_dataset.data
     ep_col, frame_col = _column(table, "episode_index", None), _column(table, "frame_index", None)
@@ -240,13 +260,18 @@ def load_task(source: str) -> TaskData:
     if len(set(counts.tolist())) != 1 or counts[0] < 2:
         raise ValueError(f"episodes of {root} must all have the same length >= 2, got {sorted(set(counts))}")
 
-    meta = ds.meta.episodes.select_columns(
-        ["episode_index", "length", f"videos/{IMAGE_KEY}/from_timestamp"]
-    ).to_pandas().set_index("episode_index")
+    meta = (
+        ds.meta.episodes.select_columns(["episode_index", "length", f"videos/{IMAGE_KEY}/from_timestamp"])
+        .to_pandas()
+        .set_index("episode_index")
+    )
     fps = int(ds.meta.fps)
     by_file: dict[Path, list[tuple[int, float]]] = {}
     for ep in ep_ids.tolist():
-        ts = float(meta.loc[ep, f"videos/{IMAGE_KEY}/from_timestamp"]) + (int(meta.loc[ep, "length"]) - 1) / fps
+        ts = (
+            float(meta.loc[ep, f"videos/{IMAGE_KEY}/from_timestamp"])
+            + (int(meta.loc[ep, "length"]) - 1) / fps
+        )
         by_file.setdefault(root / ds.meta.get_video_file_path(ep, IMAGE_KEY), []).append((ep, ts))
     frames = {}
     for path, items in by_file.items():
@@ -265,11 +290,12 @@ def load_task(source: str) -> TaskData:
         for ep, s, c in zip(ep_ids, starts, counts, strict=True)
     )
     last = starts + counts - 1
-    splits = ds.meta.info.splits or {}
-    if "train" not in splits or "test" not in splits:
-        raise ValueError(f"meta/info.json of {root} must give 'train' and 'test' splits, got {splits!r}")
-    n_total = int(ep_ids.max()) + 1
-    train, test = (np.flatnonzero(np.isin(ep_ids, parse_split(splits[s], n_total))) for s in ("train", "test"))
+    n_total = max(int(ds.meta.total_episodes), int(ep_ids.max()) + 1)
+    train, test = (
+        np.flatnonzero(np.isin(ep_ids, parse_split(splits[s], n_total))) for s in ("train", "test")
+    )
+    if len(train) == 0 or len(test) == 0:
+        raise ValueError(f"splits of {root} must each hold an episode, got {splits!r}")
     logger.info("loaded %s: %d episodes, %d train, %d test", root, len(episodes), len(train), len(test))
     return TaskData(
         root=str(root),

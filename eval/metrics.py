@@ -1,8 +1,10 @@
 """Detection metrics, effect sizes and bootstrap intervals.
 
 Conventions: ``y_true`` is 1 for a false success (``gt_success`` False) and 0 for a true success;
-``score`` is the predicted probability of a false success. Label metrics threshold the score at
-:data:`THRESHOLD` (a 0/1 prediction passes through unchanged). A metric that is undefined on the
+``score`` is the predicted probability of a false success. Label metrics predict a false success
+where the score exceeds :data:`THRESHOLD` (a 0/1 prediction passes through unchanged); a score of
+exactly 0.5, the output of a detector that learned nothing, counts as a true success, as
+scikit-learn's ``argmax`` over ``predict_proba`` decides a tie. A metric that is undefined on the
 given episodes (a recall without any episode of its class, AUROC on one class) is NaN.
 
 Each metric has a private batched twin over the last axis, which lets :func:`bootstrap_ci` evaluate
@@ -21,7 +23,9 @@ THRESHOLD = 0.5
 def _check(y_true, score) -> tuple[np.ndarray, np.ndarray]:
     y, s = np.asarray(y_true), np.asarray(score, dtype=np.float64)
     if y.ndim != 1 or y.shape != s.shape or y.size == 0:
-        raise ValueError(f"y_true and score must be equal-length non-empty 1-D arrays, got {y.shape} and {s.shape}")
+        raise ValueError(
+            f"y_true and score must be equal-length non-empty 1-D arrays, got {y.shape} and {s.shape}"
+        )
     if not np.isin(y, (0, 1)).all():
         raise ValueError(f"y_true must hold only 0 and 1, got values {np.unique(y)!r}")
     if not np.isfinite(s).all():
@@ -40,7 +44,7 @@ def _mean2(a, b):
 
 
 def _counts(y, s):
-    y, pred = np.asarray(y) > 0.5, np.asarray(s) >= THRESHOLD
+    y, pred = np.asarray(y) > 0.5, np.asarray(s) > THRESHOLD
     return (y & pred).sum(-1), (~y & ~pred).sum(-1), (~y & pred).sum(-1), (y & ~pred).sum(-1)
 
 
@@ -207,17 +211,26 @@ def bootstrap_ci(
         return point, float("nan"), float("nan")
     batched = _BATCHED.get(metric)
     if batched is not None:
+
         def statistic(yy, ss, axis=-1):
             return batched(yy, ss, **metric_kwargs)
     else:
+
         def statistic(yy, ss):
             return metric(yy.astype(int), ss, **metric_kwargs)
+
     with warnings.catch_warnings():
         # scipy warns when some resamples are NaN (one class only); those are handled just below.
         warnings.simplefilter("ignore", DegenerateDataWarning)
         res = bootstrap(
-            (y.astype(int), s), statistic, n_resamples=n_resamples, paired=True, vectorized=batched is not None,
-            confidence_level=confidence, method="percentile", rng=np.random.default_rng(random_state),
+            (y.astype(int), s),
+            statistic,
+            n_resamples=n_resamples,
+            paired=True,
+            vectorized=batched is not None,
+            confidence_level=confidence,
+            method="percentile",
+            rng=np.random.default_rng(random_state),
         )
     low, high = res.confidence_interval
     if not (np.isfinite(low) and np.isfinite(high)):

@@ -22,10 +22,24 @@ PAPER_TABLE_II = {
 }
 # The paper's Table III (transfer): window -> (mean true, mean false, Cohen's d).
 PAPER_TABLE_III = {"transfer": {"t000-100": (0.8598, 0.8608, 0.987), "t100-200": (0.2002, 0.1929, 0.993)}}
-TABLE_II_METRICS = ("accuracy", "fs_recall", "ts_recall", "macro_f1", "balanced_accuracy", "auroc",
-                    "precision_at_95_recall")
-METRIC_LABELS = {"accuracy": "Acc.", "fs_recall": "FS recall", "ts_recall": "TS recall", "macro_f1": "Macro F1",
-                 "balanced_accuracy": "Bal. acc.", "auroc": "AUROC", "precision_at_95_recall": "Prec@95%FS"}
+TABLE_II_METRICS = (
+    "accuracy",
+    "fs_recall",
+    "ts_recall",
+    "macro_f1",
+    "balanced_accuracy",
+    "auroc",
+    "precision_at_95_recall",
+)
+METRIC_LABELS = {
+    "accuracy": "Acc.",
+    "fs_recall": "FS recall",
+    "ts_recall": "TS recall",
+    "macro_f1": "Macro F1",
+    "balanced_accuracy": "Bal. acc.",
+    "auroc": "AUROC",
+    "precision_at_95_recall": "Prec@95%FS",
+}
 _REQUIRED_ATTEMPT_COLUMNS = ("kept", "robot_flag", "gt_success", "failure_mode")
 
 
@@ -72,13 +86,19 @@ def fmt(value, digits: int = 3) -> str:
 
 def fmt_ci(metric: dict, digits: int = 3) -> str:
     """``value [low, high]``."""
-    if metric["low"] is None or not math.isfinite(metric["low"]):
-        return fmt(metric["value"], digits)
-    return f"{fmt(metric['value'], digits)} [{fmt(metric['low'], digits)}, {fmt(metric['high'], digits)}]"
+    if metric["ci_low"] is None or not math.isfinite(metric["ci_low"]):
+        return fmt(metric["point"], digits)
+    return (
+        f"{fmt(metric['point'], digits)} [{fmt(metric['ci_low'], digits)}, {fmt(metric['ci_high'], digits)}]"
+    )
 
 
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
-    return ["| " + " | ".join(header) + " |", "|" + "---|" * len(header), *("| " + " | ".join(r) + " |" for r in rows)]
+    return [
+        "| " + " | ".join(header) + " |",
+        "|" + "---|" * len(header),
+        *("| " + " | ".join(r) + " |" for r in rows),
+    ]
 
 
 def _entries(results: dict, noise: str, slip: bool | None = None) -> list[dict]:
@@ -91,14 +111,34 @@ def _table_i(results: dict) -> list[str]:
         c, paper = d["composition"], PAPER_TABLE_I.get(d["task"], {})
         modes = ", ".join(f"{k} {v}" for k, v in sorted(c["failure_modes"].items()))
         p = c["perturbation"] or {}
-        rows.append([d["name"], str(c["attempts"]), str(c["flagged"]), str(c["kept"]), str(c["true_success"]),
-                     str(c["false_success"]), fmt(100 * c["false_success_rate"], 1) + "%",
-                     " / ".join(str(paper.get(k, "—")) for k in ("kept", "true_success", "false_success"))
-                     + (f" / {100 * paper['false_success_rate']:.1f}%" if paper else ""),
-                     modes, f"{p.get('planar_jitter_m', 0) * 100:g} cm, {p.get('yaw_jitter_deg', 0):g}°, "
-                     f"{p.get('friction_range')}, slip {p.get('slip', False)}"])
-    header = ["Dataset", "Attempts", "Flagged", "Kept", "True", "False", "FS rate",
-              "Paper kept/true/false/rate", "Modes (kept)", "Jitter, yaw, friction, slip"]
+        rows.append(
+            [
+                d["name"],
+                str(c["attempts"]),
+                str(c["flagged"]),
+                str(c["kept"]),
+                str(c["true_success"]),
+                str(c["false_success"]),
+                fmt(100 * c["false_success_rate"], 1) + "%",
+                " / ".join(str(paper.get(k, "—")) for k in ("kept", "true_success", "false_success"))
+                + (f" / {100 * paper['false_success_rate']:.1f}%" if paper else ""),
+                modes,
+                f"{p.get('planar_jitter_m', 0) * 100:g} cm, {p.get('yaw_jitter_deg', 0):g}°, "
+                f"{p.get('friction_range')}, slip {p.get('slip', False)}",
+            ]
+        )
+    header = [
+        "Dataset",
+        "Attempts",
+        "Flagged",
+        "Kept",
+        "True",
+        "False",
+        "FS rate",
+        "Paper kept/true/false/rate",
+        "Modes (kept)",
+        "Jitter, yaw, friction, slip",
+    ]
     return _table(header, rows)
 
 
@@ -114,9 +154,14 @@ def _metric_table(results: dict, entries: list[dict], with_paper: bool) -> list[
     for row in results["across_seeds"]:
         if row["noise"] == entries[0]["noise"] and set(row["datasets"]) <= names:
             m = row["metrics"]
-            rows.append([f"**{row['task']}{'_slip' if row['slip'] else ''}: mean ± sd of {len(row['datasets'])}**",
-                         row["detector"]] + [f"{fmt(m[k]['mean'])} ± {fmt(m[k]['std'])}" for k in TABLE_II_METRICS]
-                        + (["—"] if with_paper else []))
+            rows.append(
+                [
+                    f"**{row['task']}{'_slip' if row['slip'] else ''}: mean ± sd of {len(row['datasets'])}**",
+                    row["detector"],
+                ]
+                + [f"{fmt(m[k]['mean'])} ± {fmt(m[k]['std'])}" for k in TABLE_II_METRICS]
+                + (["—"] if with_paper else [])
+            )
     header = ["Dataset", "Detector"] + [METRIC_LABELS[k] for k in TABLE_II_METRICS]
     return _table(header + (["Paper Acc/FS/TS/F1"] if with_paper else []), rows)
 
@@ -124,15 +169,33 @@ def _metric_table(results: dict, entries: list[dict], with_paper: bool) -> list[
 def _controls(results: dict, first: str) -> list[str]:
     rows = []
     for d in results["datasets"]:
-        audit = next((e for e in _entries(results, first) if e["dataset"] == d["name"]
-                      and e["detector"] == "episode_index"), None)
+        audit = next(
+            (
+                e
+                for e in _entries(results, first)
+                if e["dataset"] == d["name"] and e["detector"] == "episode_index"
+            ),
+            None,
+        )
         shuffled = d["controls"]["shuffled_labels"]
-        rows.append([d["name"], fmt_ci(audit["aggregated"]["auroc"]) if audit else "—",
-                     fmt_ci(audit["aggregated"]["balanced_accuracy"]) if audit else "—",
-                     fmt(d["controls"]["leak_audit_train_cv_auroc"]), fmt_ci(shuffled["auroc"]),
-                     fmt_ci(shuffled["balanced_accuracy"])])
-    header = ["Dataset", "episode_index AUROC", "episode_index bal. acc.", "episode_index train-CV AUROC",
-              "shuffled-label proprio AUROC", "shuffled-label bal. acc."]
+        rows.append(
+            [
+                d["name"],
+                fmt_ci(audit["aggregated"]["auroc"]) if audit else "—",
+                fmt_ci(audit["aggregated"]["balanced_accuracy"]) if audit else "—",
+                fmt(d["controls"]["leak_audit_train_cv_auroc"]),
+                fmt_ci(shuffled["auroc"]),
+                fmt_ci(shuffled["balanced_accuracy"]),
+            ]
+        )
+    header = [
+        "Dataset",
+        "episode_index AUROC",
+        "episode_index bal. acc.",
+        "episode_index train-CV AUROC",
+        "shuffled-label proprio AUROC",
+        "shuffled-label bal. acc.",
+    ]
     return _table(header, rows)
 
 
@@ -141,14 +204,23 @@ def _table_iii(d: dict, level: str) -> list[str]:
     rows = []
     for w in d["diagnostics"][level]["per_window"]:
         p = paper.get(w["window"])
-        rows.append([w["window"], fmt(w["mean_true"], 4), fmt(w["mean_false"], 4), fmt(w["abs_gap"], 4),
-                     fmt(abs(w["d"]) if w["d"] is not None else None),
-                     f"{p[0]:.4f} / {p[1]:.4f} / {p[2]:.3f}" if p else "—"])
+        rows.append(
+            [
+                w["window"],
+                fmt(w["mean_true"], 4),
+                fmt(w["mean_false"], 4),
+                fmt(w["abs_gap"], 4),
+                fmt(abs(w["d"]) if w["d"] is not None else None),
+                f"{p[0]:.4f} / {p[1]:.4f} / {p[2]:.3f}" if p else "—",
+            ]
+        )
     return _table(["Window", "mean (true)", "mean (false)", "abs gap", "|d|", "Paper true/false/d"], rows)
 
 
 def _top_features(d: dict, level: str, n: int = 8) -> str:
-    feats = [f for f in d["diagnostics"][level]["per_feature"] if f["d"] is not None and math.isfinite(f["d"])]
+    feats = [
+        f for f in d["diagnostics"][level]["per_feature"] if f["d"] is not None and math.isfinite(f["d"])
+    ]
     feats.sort(key=lambda f: -abs(f["d"]))
     return ", ".join(f"`{f['feature']}` {abs(f['d']):.2f}" for f in feats[:n]) or "—"
 
@@ -173,47 +245,103 @@ def render_markdown(results: dict, figures: bool = True) -> str:
     """
     first = results["noise_levels"][0]["name"]
     conf = round(100 * results["config"]["confidence"])
-    lines = ["# silentfail evaluation", "",
-             f"Detectors are trained on each dataset's stored train split and scored on its test split. "
-             f"Brackets are {conf}% percentile bootstrap intervals over test episodes "
-             f"({results['config']['n_bootstrap']} resamples, seed {results['config']['seed']}). "
-             "The positive class is the false success; labels threshold the score at 0.5.", ""]
-    lines += _table(["Dataset", "Root", "Task", "Seed", "Slip", "Episodes", "Train", "Test"],
-                    [[d["name"], f"`{d['root']}`", d["task"], str(d["seed"]), str(d["slip"]), str(d["n_episodes"]),
-                      str(d["n_train"]), str(d["n_test"])] for d in results["datasets"]])
+    lines = [
+        "# silentfail evaluation",
+        "",
+        f"Detectors are trained on each dataset's stored train split and scored on its test split. "
+        f"Brackets are {conf}% percentile bootstrap intervals over test episodes "
+        f"({results['config']['n_bootstrap']} resamples, seed {results['config']['seed']}). "
+        "The positive class is the false success; labels threshold the score at 0.5.",
+        "",
+    ]
+    lines += _table(
+        ["Dataset", "Root", "Task", "Seed", "Slip", "Episodes", "Train", "Test"],
+        [
+            [
+                d["name"],
+                f"`{d['root']}`",
+                d["task"],
+                str(d["seed"]),
+                str(d["slip"]),
+                str(d["n_episodes"]),
+                str(d["n_train"]),
+                str(d["n_test"]),
+            ]
+            for d in results["datasets"]
+        ],
+    )
     if results["notes"]:
         lines += ["", "**Notes.**", *(f"- {n}" for n in results["notes"])]
     lines += ["", "## Table I: composition (from the attempts table)", "", *_table_i(results)]
     plain = _entries(results, first, slip=False)
     if plain:
-        lines += ["", f"## Table II: detectors on the test split (noise: {first})", "",
-                  *_metric_table(results, plain, with_paper=True)]
-    lines += ["", "## Leak audit and shuffled-label control", "",
-              "`episode_index` sees only the episode index; the shuffled-label control trains proprioception "
-              "on permuted train labels. Both should score at chance (AUROC and balanced accuracy near 0.5).", "",
-              *_controls(results, first)]
+        lines += [
+            "",
+            f"## Table II: detectors on the test split (noise: {first})",
+            "",
+            *_metric_table(results, plain, with_paper=True),
+        ]
+    lines += [
+        "",
+        "## Leak audit and shuffled-label control",
+        "",
+        "`episode_index` sees only the episode index; the shuffled-label control trains proprioception "
+        "on permuted train labels. Both should score at chance (AUROC and balanced accuracy near 0.5).",
+        "",
+        *_controls(results, first),
+    ]
     for d in results["datasets"]:
-        lines += ["", f"## Table III ({d['name']}): per-window separability, noise {first}", "",
-                  "Window feature: mean arm joint speed (norm of the 12 arm joints' velocity) in the window, "
-                  "divided by the episode's peak speed. d is Cohen's d with pooled SD (shown as |d|).", "",
-                  *_table_iii(d, first), "", f"Largest per-feature |d|: {_top_features(d, first)}"]
+        lines += [
+            "",
+            f"## Table III ({d['name']}): per-window separability, noise {first}",
+            "",
+            "Window feature: mean arm joint speed (norm of the 12 arm joints' velocity) in the window, "
+            "divided by the episode's peak speed. d is Cohen's d with pooled SD (shown as |d|).",
+            "",
+            *_table_iii(d, first),
+            "",
+            f"Largest per-feature |d|: {_top_features(d, first)}",
+        ]
     if len(results["noise_levels"]) > 1:
-        lines += ["", "## Table IV: sensor-noise ladder", "",
-                  "ViperX joints are Dynamixel servos with 12-bit encoders (4096 ticks/rev, 1.534e-3 rad/tick; "
-                  "ROBOTIS e-Manual); at 50 Hz one tick per step is 0.077 rad/s. Noise applies to arm joint "
-                  "position and velocity only; effort, action and images are unchanged.", "",
-                  *(f"- `{lv['name']}`: {lv['description']}" for lv in results["noise_levels"]),
-                  "", "False-success recall:", "", *_table_iv(results, "fs_recall"),
-                  "", "AUROC:", "", *_table_iv(results, "auroc")]
+        lines += [
+            "",
+            "## Table IV: sensor-noise ladder",
+            "",
+            "ViperX joints are Dynamixel servos with 12-bit encoders (4096 ticks/rev, 1.534e-3 rad/tick; "
+            "ROBOTIS e-Manual); at 50 Hz one tick per step is 0.077 rad/s. Noise applies to arm joint "
+            "position and velocity only; effort, action and images are unchanged.",
+            "",
+            *(f"- `{lv['name']}`: {lv['description']}" for lv in results["noise_levels"]),
+            "",
+            "False-success recall:",
+            "",
+            *_table_iv(results, "fs_recall"),
+            "",
+            "AUROC:",
+            "",
+            *_table_iv(results, "auroc"),
+        ]
     slip = _entries(results, first, slip=True)
     if slip:
         lines += ["", f"## Table V: slip failures (noise: {first})", "", *_metric_table(results, slip, False)]
     if figures:
-        lines += ["", "## Figures", "", "![Fig. 1](fig1_recall_by_modality.png)", "",
-                  "![Fig. 2](fig2_d_per_window.png)", "", "![Fig. 3](fig3_d_per_joint.png)"]
+        lines += [
+            "",
+            "## Figures",
+            "",
+            "![Fig. 1](fig1_recall_by_modality.png)",
+            "",
+            "![Fig. 2](fig2_d_per_window.png)",
+            "",
+            "![Fig. 3](fig3_d_per_joint.png)",
+        ]
         if len(results["noise_levels"]) > 1:
             lines += ["", "![Fig. 4](fig4_recall_vs_noise.png)"]
     timing = results.get("timing_s", {})
-    lines += ["", f"Evaluation time: {fmt(timing.get('total_before_writing'), 1)} s "
-              f"(loading {fmt(timing.get('load'), 1)} s).", ""]
+    lines += [
+        "",
+        f"Evaluation time: {fmt(timing.get('total_before_writing'), 1)} s "
+        f"(loading {fmt(timing.get('load'), 1)} s).",
+        "",
+    ]
     return "\n".join(lines)

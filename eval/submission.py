@@ -367,10 +367,18 @@ def score_predictions(
     for name, (fn, kwargs) in METRICS.items():
         values = score if name in RANKING_METRICS else label_input
         point, low, high = metrics.bootstrap_ci(
-            fn, y_true, values, n_resamples=n_resamples, confidence=confidence, random_state=random_state,
+            fn,
+            y_true,
+            values,
+            n_resamples=n_resamples,
+            confidence=confidence,
+            random_state=random_state,
             **kwargs,
         )
-        aggregated[name] = {k: _finite_or_none(v) for k, v in zip(("point", "ci_low", "ci_high"), (point, low, high))}
+        aggregated[name] = {
+            k: _finite_or_none(v)
+            for k, v in zip(("point", "ci_low", "ci_high"), (point, low, high), strict=True)
+        }
     per_episode = [
         {"episode_index": int(e), "score": float(s), "predicted_label": int(p), "is_false_success": bool(t)}
         for e, s, p, t in zip(episode_index, score, predicted_label, y_true, strict=True)

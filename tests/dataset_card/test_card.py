@@ -79,15 +79,27 @@ def test_baseline_results_and_noise_ladder_are_shown(copy_of, tmp_path):
 
     def entry(dataset, detector, noise, fs_recall):
         metric = {"value": fs_recall, "low": fs_recall - 0.01, "high": fs_recall + 0.01}
-        return {"dataset": dataset, "task": "transfer", "detector": detector, "noise": noise,
-                "aggregated": {"n_test": 2, "fs_recall": metric, "auroc": {"value": None, "low": None, "high": None}}}
+        return {
+            "dataset": dataset,
+            "task": "transfer",
+            "detector": detector,
+            "noise": noise,
+            "aggregated": {
+                "n_test": 2,
+                "fs_recall": metric,
+                "auroc": {"value": None, "low": None, "high": None},
+            },
+        }
 
     results = {
         "noise_levels": [{"name": "clean"}, {"name": "0.03"}],
         "datasets": [{"name": "mine", "root": str(root)}, {"name": "other", "root": "/elsewhere"}],
-        "per_task": [entry("mine", "proprio", "clean", 0.9712), entry("mine", "proprio", "0.03", 0.5521),
-                     entry("other", "proprio", "clean", 0.1111),
-                     {**entry("x", "vision", "clean", 0.2222), "task": "insertion"}],
+        "per_task": [
+            entry("mine", "proprio", "clean", 0.9712),
+            entry("mine", "proprio", "0.03", 0.5521),
+            entry("other", "proprio", "clean", 0.1111),
+            {**entry("x", "vision", "clean", 0.2222), "task": "insertion"},
+        ],
     }
     path = tmp_path / "results.json"
     path.write_text(json.dumps(results))

@@ -5,7 +5,14 @@ import numpy as np
 import pytest
 
 from eval import leaderboard_cli
-from eval.leaderboard import PRIMARY_METRIC, LeaderboardConfig, load_entries, rank, render_markdown, write_leaderboard
+from eval.leaderboard import (
+    PRIMARY_METRIC,
+    LeaderboardConfig,
+    load_entries,
+    rank,
+    render_markdown,
+    write_leaderboard,
+)
 from eval.submission import RESULT_FORMAT, score_predictions
 
 

@@ -49,8 +49,12 @@ def test_test_split_matches_info_json(transfer_root, test_split):
 def test_perfect_submission_on_real_dataset(tmp_path, transfer_root, test_split):
     """A submission equal to the labels scores 1 on every metric defined on the test split."""
     out = tmp_path / "result.json"
-    config = ScoreConfig(root=str(transfer_root), predictions=str(_write(tmp_path, _perfect_csv(test_split))),
-                         out=str(out), n_resamples=200)
+    config = ScoreConfig(
+        root=str(transfer_root),
+        predictions=str(_write(tmp_path, _perfect_csv(test_split))),
+        out=str(out),
+        n_resamples=200,
+    )
     result = score_submission(config)
     assert json.loads(out.read_text()) == result
     assert result["task"] == "transfer" and result["submission"] == "sub"
@@ -84,15 +88,27 @@ def _rows(split, score="0.5", skip=0):
         (lambda s: _rows(s, score="1.2"), "probability in [0, 1]"),
         (lambda s: _rows(s, score="-0.1"), "probability in [0, 1]"),
         (lambda s: _rows(s).replace(f"{s.episode_index[0]},", f"{s.episode_index[0]}.5,", 1), "integers"),
-        (lambda s: _perfect_csv(s, ",predicted_label").replace("\n", ",yes\n").replace("label,yes", "label"),
-         "non-numeric predicted_label"),
-        (lambda s: _perfect_csv(s, ",predicted_label").replace("\n", ",2\n").replace("label,2", "label"),
-         "predicted_label must be 0 or 1"),
-        (lambda s: _perfect_csv(s, ",task").replace("\n", ",insertion\n").replace("task,insertion", "task"),
-         "task column says insertion"),
+        (
+            lambda s: (
+                _perfect_csv(s, ",predicted_label").replace("\n", ",yes\n").replace("label,yes", "label")
+            ),
+            "non-numeric predicted_label",
+        ),
+        (
+            lambda s: _perfect_csv(s, ",predicted_label").replace("\n", ",2\n").replace("label,2", "label"),
+            "predicted_label must be 0 or 1",
+        ),
+        (
+            lambda s: (
+                _perfect_csv(s, ",task").replace("\n", ",insertion\n").replace("task,insertion", "task")
+            ),
+            "task column says insertion",
+        ),
     ],
 )
-def test_invalid_submission_gives_one_line_and_no_result(tmp_path, transfer_root, test_split, make_text, message):
+def test_invalid_submission_gives_one_line_and_no_result(
+    tmp_path, transfer_root, test_split, make_text, message
+):
     """Each malformed submission raises one line naming the problem and writes no result file."""
     out = tmp_path / "result.json"
     path = _write(tmp_path, make_text(test_split))
@@ -106,21 +122,28 @@ def test_file_named_for_other_task_is_refused(tmp_path, transfer_root, test_spli
     """A file whose name names the other task is refused even when its episodes fit."""
     path = _write(tmp_path, _perfect_csv(test_split), name="mydetector_insertion.csv")
     with pytest.raises(ValueError, match="file name names task insertion"):
-        score_submission(ScoreConfig(root=str(transfer_root), predictions=str(path), out=str(tmp_path / "r.json")))
+        score_submission(
+            ScoreConfig(root=str(transfer_root), predictions=str(path), out=str(tmp_path / "r.json"))
+        )
 
 
 def test_matching_task_column_and_parquet_are_accepted(tmp_path, transfer_root, test_split):
     """A parquet file with a task column naming the dataset's task scores."""
-    frame = pd.DataFrame({
-        "episode_index": test_split.episode_index,
-        "score": test_split.is_false_success.astype(float),
-        "predicted_label": test_split.is_false_success.astype(int),
-        "task": "transfer",
-    })
+    frame = pd.DataFrame(
+        {
+            "episode_index": test_split.episode_index,
+            "score": test_split.is_false_success.astype(float),
+            "predicted_label": test_split.is_false_success.astype(int),
+            "task": "transfer",
+        }
+    )
     path = tmp_path / "det_transfer.parquet"
     frame.to_parquet(path)
-    result = score_submission(ScoreConfig(root=str(transfer_root), predictions=str(path),
-                                          out=str(tmp_path / "r.json"), n_resamples=200))
+    result = score_submission(
+        ScoreConfig(
+            root=str(transfer_root), predictions=str(path), out=str(tmp_path / "r.json"), n_resamples=200
+        )
+    )
     assert result["threshold"] is None  # predicted_label decided
 
 

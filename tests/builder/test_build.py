@@ -1,0 +1,161 @@
+"""Tiny real builds: read back by both loaders, deterministic, resumable after SIGKILL, safe on bad input."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from builder.build import build
+from builder.config import BuildConfig
+from builder.constants import ATTEMPTS_FILE, EPISODE_STEPS, JOINT_NAMES
+
+TASKS = ["transfer", "insertion"]
+
+
+def _data_frames(root: Path) -> pd.DataFrame:
+    files = sorted((root / "data").rglob("*.parquet"))
+    return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_tiny_build_reads_back_through_lerobot(tiny_dataset, task):
+    """LeRobotDataset loads the build; every episode has 400 frames, labels on every frame, frames decode."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    root = tiny_dataset(task)
+    ds = LeRobotDataset(f"silentfail/aloha_{task}", root=root)
+    assert ds.num_episodes == 3 and ds.num_frames == 3 * EPISODE_STEPS
+    assert ds.meta.robot_type == "aloha" and ds.fps == 50
+    assert ds.meta.features["observation.state"]["names"] == list(JOINT_NAMES)
+    item = ds[EPISODE_STEPS + 17]
+    assert item["observation.images.top"].shape == (3, 48, 64)
+    assert float(item["observation.images.top"].max()) > 0.1  # a real picture, not a black frame
+    assert bool(item["robot_flag"])  # only flagged successes are kept
+    assert ds.meta.info["splits"] == {"train": "0:2", "test": "2:3"}
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_tiny_build_reads_back_through_datasets(tiny_dataset, task):
+    """The `datasets` parquet loader sees per-frame rows with both labels, constant within an episode."""
+    import datasets
+
+    root = tiny_dataset(task)
+    files = sorted(str(p) for p in (root / "data").rglob("*.parquet"))
+    table = datasets.load_dataset("parquet", data_files=files, split="train").to_pandas()
+    assert len(table) == 3 * EPISODE_STEPS
+    per_episode = table.groupby("episode_index")
+    assert (per_episode.size() == EPISODE_STEPS).all()
+    assert (per_episode["gt_success"].nunique() == 1).all()
+    assert table["robot_flag"].all()
+    for column in table.columns:
+        assert not column.startswith(("object", "final_", "nominal")), column  # no privileged columns
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_attempts_table_accounts_for_every_attempt(tiny_dataset, task):
+    """The attempts table lists every attempt, kept or not, with its labels and privileged pose."""
+    root = tiny_dataset(task)
+    attempts = pd.read_parquet(root / ATTEMPTS_FILE)
+    assert list(attempts["attempt_index"]) == list(range(len(attempts)))
+    kept = attempts[attempts["kept"]]
+    assert list(kept["episode_index"]) == [0, 1, 2]
+    assert kept["robot_flag"].all()
+    assert (attempts.loc[~attempts["kept"], "robot_flag"] == False).all()  # noqa: E712
+    data = _data_frames(root).groupby("episode_index")["gt_success"].first()
+    assert list(data.values) == list(kept["gt_success"].values)
+    for column in ("object_friction", "object_yaw_rad", "failure_mode", "final_object_z_m"):
+        assert column in attempts.columns
+
+
+def _cfg(root, **kw):
+    return BuildConfig(**{"task": "transfer", "root": str(root), "n_episodes": 2, "seed": 0, "image_size": "32x48",
+                          "workers": 2, **kw})
+
+
+def test_same_command_twice_gives_identical_data(tmp_path, tiny_dataset):
+    """Two builds of one config write identical data parquet, whatever the worker count."""
+    a, b = tmp_path / "a", tmp_path / "b"
+    build(_cfg(a), progress=False)
+    build(_cfg(b, workers=1), progress=False)
+    pd.testing.assert_frame_equal(_data_frames(a), _data_frames(b))
+    assert build(_cfg(a), progress=False)["status"] == "complete"
+
+
+def test_resume_after_sigkill_matches_an_uninterrupted_build(tmp_path):
+    """A build killed mid-way (SIGKILL to its process group) and rerun ends with the same data."""
+    ref, killed = tmp_path / "ref", tmp_path / "killed"
+    build(_cfg(ref, n_episodes=4), progress=False)
+    cmd = [sys.executable, "-m", "builder.cli", "build", "--task", "transfer", "--episodes", "4", "--seed", "0",
+           "--image-size", "32x48", "--workers", "2", "--root", str(killed)]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    shards = killed / ".work" / "shards"
+    deadline = time.time() + 240
+    # Kill once the physics phase is done and shard writing has begun.
+    while time.time() < deadline and not (shards.exists() and any(shards.iterdir())):
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert (killed / ".work").exists(), "the build finished before it could be killed"
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    pd.testing.assert_frame_equal(_data_frames(ref), _data_frames(killed))
+    assert not (killed / ".work").exists()
+    ref_attempts, new_attempts = pd.read_parquet(ref / ATTEMPTS_FILE), pd.read_parquet(killed / ATTEMPTS_FILE)
+    pd.testing.assert_frame_equal(ref_attempts.drop(columns="physics_s"), new_attempts.drop(columns="physics_s"))
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "builder.cli", *args], capture_output=True, text=True)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["build", "--task", "stack", "--root", "{tmp}/x"], "task must be one of"),
+        (["build", "--task", "transfer", "--episodes", "0", "--root", "{tmp}/x"], "n_episodes must be"),
+        (["build", "--task", "transfer", "--image-size", "480by640", "--root", "{tmp}/x"], "image_size must be HxW"),
+        (["build", "--task", "transfer", "--root", "/proc/silentfail"], "cannot write root"),
+        (["simulate", "--task", "transfer", "--episodes", "-3"], "n_attempts must be"),
+    ],
+)
+def test_bad_input_is_one_clear_line(tmp_path, args, message):
+    """Bad input: one line on stderr naming the problem, exit 2, nothing created."""
+    result = _cli(*[a.format(tmp=tmp_path) for a in args])
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], result.stderr
+    assert not (tmp_path / "x").exists()
+
+
+def test_existing_root_with_other_config_or_data_is_untouched(tmp_path, tiny_dataset):
+    """A root holding another build, or foreign files, is refused and left exactly as it was."""
+    root = tiny_dataset("transfer")
+    before = {p: p.stat().st_mtime_ns for p in root.rglob("*")}
+    result = _cli("build", "--task", "transfer", "--episodes", "5", "--seed", "0", "--root", str(root))
+    assert result.returncode == 2 and "different config (n_episodes" in result.stderr
+    assert {p: p.stat().st_mtime_ns for p in root.rglob("*")} == before
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("keep me")
+    result = _cli("build", "--task", "transfer", "--root", str(foreign))
+    assert result.returncode == 2 and "holds no silentfail build" in result.stderr
+    assert [p.name for p in foreign.iterdir()] == ["notes.txt"]
+
+
+def test_simulate_prints_a_json_summary_last(tmp_path):
+    """`simulate` runs physics only and ends stdout with one JSON object of counts."""
+    result = _cli("simulate", "--task", "insertion", "--episodes", "2", "--seed", "1", "--workers", "1")
+    assert result.returncode == 0, result.stderr
+    summary = json.loads(result.stdout.strip().splitlines()[-1])
+    assert summary["attempts"] == 2
+    flagged_failures = sum(n for mode, n in summary["failure_modes_flagged"].items() if mode != "none")
+    assert summary["false_success"] == flagged_failures <= summary["flagged"] <= summary["attempts"]
+    assert set(summary["failure_modes"]) == {"none", "dropped", "not_inserted", "not_seated"}
+    assert sum(summary["failure_modes"].values()) == 2
+    assert not list(tmp_path.iterdir())

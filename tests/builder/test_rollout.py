@@ -1,0 +1,56 @@
+"""Real episodes: nominal runs succeed; the slip perturbation leaves the arm's commands untouched."""
+
+import numpy as np
+import pytest
+
+from builder.attempts import AttemptSpec, run_attempt
+from builder.config import SLIP_VELOCITY_RANGE_M_S, SLIP_WINDOW, PerturbationConfig
+from builder.constants import EPISODE_STEPS
+from builder.perturb import draw_setup
+from builder.rollout import Simulator
+from builder.tasks import TASKS, get_task
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_nominal_episode_succeeds_and_is_flagged(task):
+    """With perturbations off, a seeded episode ends flagged and in gt_success."""
+    outcome = run_attempt(AttemptSpec(task, 42, PerturbationConfig.none(), "true"), 3)
+    assert outcome.row["robot_flag"] and outcome.row["gt_success"], outcome.row
+    record = outcome.record
+    assert record.state.shape == record.action.shape == (EPISODE_STEPS, 14)
+    assert np.isfinite(record.effort).all()
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_episode_is_deterministic(task):
+    """The same attempt twice gives bit-identical arrays."""
+    spec = AttemptSpec(task, 5, PerturbationConfig.table_i(task), "true")
+    a, b = run_attempt(spec, 1), run_attempt(spec, 1)
+    assert a.row == {**b.row, "physics_s": a.row["physics_s"]}
+    if a.record is not None:
+        assert np.array_equal(a.record.state, b.record.state)
+
+
+@pytest.mark.parametrize("task", sorted(TASKS))
+def test_slip_moves_object_not_arm_commands(task):
+    """A slip pulse changes the object's final pose relative to the gripper, while every arm command and
+    the measured joints up to the pulse equal those of the unperturbed episode."""
+    sim, spec_task = Simulator(get_task(task)), get_task(task)
+    plain = sim.run(draw_setup(spec_task, 42, 0, 0, 0, None, "true"))
+    step = SLIP_WINDOW[task][0]
+    slip_setup = draw_setup(spec_task, 42, 0, 0, 0, None, "true", slip_window=(step, step),
+                            slip_velocity_range_m_s=(0.6, 0.6))
+    slipped = sim.run(slip_setup)
+    assert np.array_equal(slipped.action, plain.action)
+    assert np.array_equal(slipped.state[: step + 1], plain.state[: step + 1])
+    rel_plain = plain.object_pose[-1, :3] - plain.grasp_site[-1]
+    rel_slip = slipped.object_pose[-1, :3] - slipped.grasp_site[-1]
+    assert np.linalg.norm(rel_slip - rel_plain) > 0.005
+
+
+def test_slip_draws_are_recorded():
+    """With slip on, each attempt records a step inside the window and a speed inside the range."""
+    row = run_attempt(AttemptSpec("transfer", 42, PerturbationConfig(slip=True), "true"), 0, keep_record=False).row
+    low, high = SLIP_WINDOW["transfer"]
+    assert low <= row["slip_step"] <= high
+    assert SLIP_VELOCITY_RANGE_M_S[0] <= row["slip_velocity_m_s"] <= SLIP_VELOCITY_RANGE_M_S[1]

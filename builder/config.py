@@ -21,8 +21,8 @@ TABLE_I = {
 DEFAULT_PLAN_FROM = {"transfer": "nominal", "insertion": "true"}
 # Slip perturbation (beyond the paper): a velocity pulse on the held object during the final hold,
 # after every arm command is fixed. Control-step window and speed range per task.
-SLIP_WINDOW = {"transfer": (330, 360), "insertion": (300, 330)}
-SLIP_VELOCITY_RANGE_M_S = (0.0, 0.6)
+SLIP_WINDOW = {"transfer": (330, 360), "insertion": (345, 375)}
+SLIP_VELOCITY_RANGE_M_S = (0.2, 0.8)
 
 
 @dataclass(frozen=True)

@@ -29,6 +29,10 @@ from .scenes import DEFAULT_TIMESTEP_S, load_scene
 from .tasks import Task
 
 SUBSTEPS = 10  # 2 ms physics steps per 20 ms control step
+# Friction coefficient of the object's contacts from the slip step on: low enough that a push of
+# 0.2-0.8 m/s moves the 50 g object in the grip, high enough that the grip mostly keeps it (at 0.1
+# most objects drop, and a drop closes the gripper, which the robot's own check catches).
+SLIP_FRICTION = 0.2
 _SIDES = ("left", "right")
 # The point the mocap welds steer, in the gripper link's frame (m): the weld offset of the two bodies in
 # the reference pose (eq_data relpose, 13.47 cm along the pointing axis), the same for both arms.
@@ -243,6 +247,9 @@ class Simulator:
             qpos[t] = data.qpos
             record_privileged(t)
             if t == setup.slip_step:
+                # The slip: the object's contacts turn slippery and it gets a push along the task's slip
+                # direction. Only the object is touched; the arm keeps replaying its commands.
+                apply_friction(model, task, SLIP_FRICTION)
                 data.qvel[object_dof : object_dof + 3] += setup.slip_velocity_m_s * np.asarray(task.slip_direction)
             for s, offset in (("left", 0), ("right", 7)):
                 for act, value in zip(robot.arm_act[s], actions[t, offset : offset + 6], strict=True):

@@ -85,6 +85,8 @@ INSERTION = Task(
     object_y_range_m=(0.4, 0.6),
     fixture_body="socket",
     fixture_joint="blue_socket_joint",
+    # The slip pushes the seated peg back out along its own axis, through the right gripper's fingers.
+    slip_direction=(1.0, 0.0, 0.0),
     fixture_x_range_m=(-0.2, -0.1),
     fixture_y_range_m=(0.4, 0.6),
 )

@@ -145,8 +145,8 @@ def render_markdown(ranked: dict[str, list[dict]]) -> str:
             "",
             f"## {task}",
             "",
-            f"{dataset.get('n_episodes', '?')} test episodes, {dataset.get('n_false_success', '?')} false "
-            f"successes; {round(100 * confidence)} % intervals; "
+            f"{dataset.get('n_episodes', '?')} test episodes ({dataset.get('n_false_success', '?')} false "
+            f"successes); {round(100 * confidence)} % intervals; "
             f"ground truth `{str(dataset.get('fingerprint', ''))[:12]}`.",
             "",
             "| Rank | Submission | " + " | ".join(header for _, header in COLUMNS) + " |",

@@ -39,7 +39,7 @@ def test_slip_moves_object_not_arm_commands(task):
     plain = sim.run(draw_setup(spec_task, 42, 0, 0, 0, None, "true"))
     step = SLIP_WINDOW[task][0]
     slip_setup = draw_setup(spec_task, 42, 0, 0, 0, None, "true", slip_window=(step, step),
-                            slip_velocity_range_m_s=(0.6, 0.6))
+                            slip_velocity_range_m_s=(0.8, 0.8))
     slipped = sim.run(slip_setup)
     assert np.array_equal(slipped.action, plain.action)
     assert np.array_equal(slipped.state[: step + 1], plain.state[: step + 1])

@@ -37,7 +37,7 @@ def test_episode_holds_only_observable_channels(tiny_dataset):
     ep = data.episodes[0]
     assert {f.name for f in dataclasses.fields(Episode)} == OBSERVABLE_FIELDS
     assert not hasattr(ep, "__dict__")
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises((AttributeError, TypeError)):  # frozen and slotted: no attribute can be added
         ep.gt_success = True
     for name in ("state", "velocity", "effort", "action", "final_frame"):
         array = getattr(ep, name)

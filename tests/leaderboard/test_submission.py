@@ -211,3 +211,28 @@ def test_predicted_label_overrides_threshold():
     result = score_predictions(np.arange(len(y)), y, y.astype(float), 1 - y, n_resamples=200)["aggregated"]
     assert result["accuracy"]["point"] == 0.0
     assert result["auroc"]["point"] == 1.0
+
+
+def test_silentfail_score_prints_one_error_line_and_exits_2(tmp_path, transfer_root, capsys):
+    """Through the console script, a bad submission gives one stderr line, exit code 2 and no file."""
+    from builder.cli import main
+
+    out = tmp_path / "result.json"
+    bad = _write(tmp_path, "episode_index,score\n")
+    assert main(["score", "--root", str(transfer_root), "--predictions", str(bad), "--out", str(out)]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("silentfail score: error:")
+    assert not out.exists()
+
+
+def test_silentfail_score_writes_result_and_prints_primary_metric(
+    tmp_path, transfer_root, test_split, capsys
+):
+    """Through the console script, a valid submission exits 0 and names the result file."""
+    from builder.cli import main
+
+    out = tmp_path / "result.json"
+    good = _write(tmp_path, _perfect_csv(test_split))
+    argv = ["score", "--root", str(transfer_root), "--predictions", str(good), "--out", str(out)]
+    assert main([*argv, "--n-resamples", "200"]) == 0
+    assert "balanced_accuracy" in capsys.readouterr().out and out.is_file()

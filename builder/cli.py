@@ -37,6 +37,8 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plan-from", choices=("nominal", "true"), default=None,
                    help="object pose the controller plans from (default: the task's, see README)")
     p.add_argument("--slip", action="store_true", help="add the slip pulse during the final hold")
+    p.add_argument("--preset", choices=("default", "paper"), default="default",
+                   help="perturbations and plan pose: the testbed's default, or the paper's Table I exactly")
     p.add_argument("--no-perturb", action="store_true", help="nominal episodes, no perturbation")
     p.add_argument("--jitter-m", type=float, default=None, help="override the planar jitter half-width (m)")
     p.add_argument("--yaw-deg", type=float, default=None, help="override the yaw jitter half-width (deg)")
@@ -48,7 +50,7 @@ def _perturbation(args):
 
     if args.no_perturb:
         return PerturbationConfig(slip=args.slip)
-    base = PerturbationConfig.table_i(args.task, slip=args.slip)
+    base = PerturbationConfig.preset(args.preset, args.task, slip=args.slip)
     friction = base.friction_range
     if args.friction is not None:
         try:
@@ -64,6 +66,14 @@ def _perturbation(args):
     )
 
 
+def _plan_from(args) -> str:
+    from .config import PAPER_PLAN_FROM
+
+    if args.plan_from:
+        return args.plan_from
+    return PAPER_PLAN_FROM[args.task] if args.preset == "paper" else ""
+
+
 def _run_simulate(args) -> int:
     from .build import simulate
     from .config import SimulateConfig
@@ -72,7 +82,7 @@ def _run_simulate(args) -> int:
     get_task(args.task)
     cfg = SimulateConfig(
         task=args.task, n_attempts=100 if args.episodes is None else args.episodes, seed=args.seed,
-        perturbation=_perturbation(args), plan_from=args.plan_from or "", workers=args.workers,
+        perturbation=_perturbation(args), plan_from=_plan_from(args), workers=args.workers,
     )
     print(json.dumps(simulate(cfg)))
     return 0
@@ -86,7 +96,7 @@ def _run_build(args) -> int:
     get_task(args.task)
     cfg = BuildConfig(
         task=args.task, root=args.root, n_episodes=500 if args.episodes is None else args.episodes,
-        seed=args.seed, perturbation=_perturbation(args), plan_from=args.plan_from or "",
+        seed=args.seed, perturbation=_perturbation(args), plan_from=_plan_from(args),
         image_size=args.image_size, workers=args.workers, vcodec=args.vcodec,
         backend=args.backend, ray_address=args.address or "",
     )

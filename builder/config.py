@@ -15,10 +15,21 @@ TABLE_I = {
     "transfer": {"planar_jitter_m": 0.015, "yaw_jitter_deg": 15.0, "friction_range": (0.15, 0.9)},
     "insertion": {"planar_jitter_m": 0.005, "yaw_jitter_deg": 5.0, "friction_range": (0.15, 0.9)},
 }
-# Which object pose each controller plans from. The paper's insertion controller steers to the true
-# (jittered) peg pose; the transfer controller plans from the nominal pose, so the jitter is a real
-# position error for it.
-DEFAULT_PLAN_FROM = {"transfer": "nominal", "insertion": "true"}
+# Which object pose each controller plans from, as the paper describes it: its insertion controller
+# steers to the true (jittered) peg pose; the transfer controller plans from the nominal pose, so the
+# jitter is a real position error for it.
+PAPER_PLAN_FROM = {"transfer": "nominal", "insertion": "true"}
+# The testbed's defaults. Transfer is the paper's. For insertion the paper's configuration yields
+# almost no false successes once the MuJoCo-3 fixes make the controller work (measured: 0/100 with
+# the true-pose plan, 2/100 planning from the nominal pose), so a false-success benchmark on it has
+# no positive class. Planning from the nominal pose with 1 cm jitter gives 27% (16/59) instead, from
+# the same physical mechanism: a peg grasped off its planned point stops short of the pin.
+DEFAULT_PERTURBATION = {
+    "transfer": TABLE_I["transfer"],
+    "insertion": {**TABLE_I["insertion"], "planar_jitter_m": 0.010},
+}
+DEFAULT_PLAN_FROM = {"transfer": "nominal", "insertion": "nominal"}
+PRESETS = ("default", "paper")
 # Slip perturbation (beyond the paper): a velocity pulse on the held object during the final hold,
 # after every arm command is fixed. Control-step window and speed range per task.
 SLIP_WINDOW = {"transfer": (330, 360), "insertion": (345, 375)}
@@ -55,8 +66,20 @@ class PerturbationConfig:
 
     @classmethod
     def table_i(cls, task: str, slip: bool = False) -> PerturbationConfig:
-        """The paper's perturbations for ``task``."""
+        """The paper's perturbations for ``task`` (Table I)."""
         return cls(**TABLE_I[task], slip=slip)
+
+    @classmethod
+    def default(cls, task: str, slip: bool = False) -> PerturbationConfig:
+        """The testbed's default perturbations for ``task`` (see ``DEFAULT_PERTURBATION``)."""
+        return cls(**DEFAULT_PERTURBATION[task], slip=slip)
+
+    @classmethod
+    def preset(cls, name: str, task: str, slip: bool = False) -> PerturbationConfig:
+        """``"default"`` or ``"paper"`` perturbations for ``task``."""
+        if name not in PRESETS:
+            raise ValueError(f"preset must be one of {PRESETS}, got {name!r}")
+        return cls.default(task, slip) if name == "default" else cls.table_i(task, slip)
 
     @classmethod
     def none(cls) -> PerturbationConfig:
@@ -147,7 +170,7 @@ class BuildConfig:
             raise ValueError(f"n_episodes must be an integer >= 1, got {self.n_episodes!r}")
         _check_seed(self.seed)
         if self.perturbation is None:
-            object.__setattr__(self, "perturbation", PerturbationConfig.table_i(self.task))
+            object.__setattr__(self, "perturbation", PerturbationConfig.default(self.task))
         _check_plan_from(self, self.task)
         object.__setattr__(self, "image_size", _parse_image_size(self.image_size))
         _check_workers(self, self.workers)

@@ -18,8 +18,9 @@ from pathlib import Path
 
 import pandas as pd
 
-# Columns the card reads from the frames (checked in meta/info.json).
+# Columns the card reads from the frames (checked in meta/info.json) and from the attempts table.
 REQUIRED_FEATURES = ("observation.state", "action", "robot_flag", "gt_success")
+ATTEMPT_COLUMNS = ("kept", "episode_index", "robot_flag", "gt_success", "failure_mode")
 # Metrics in the baseline table (keys of eval's results.json), in this order when present: key, header.
 RESULT_METRICS = (
     ("fs_recall", "FS recall"),
@@ -246,14 +247,18 @@ def gather(root: str | Path, results: str | Path | None = None, repo_id: str = "
     if not task:
         raise ValueError(f"{root / 'meta' / 'silentfail_build.json'} names no task")
     splits = _split_ranges(info.get("splits", {}))
-    episodes = pd.concat(
-        pd.read_parquet(p, columns=["length"]) for p in sorted(root.glob("meta/episodes/*/*.parquet"))
-    )
+    episode_files = sorted(root.glob("meta/episodes/*/*.parquet"))
+    if not episode_files:
+        raise FileNotFoundError(f"dataset at {root} has no meta/episodes/*/*.parquet")
+    episodes = pd.concat(pd.read_parquet(p, columns=["length"]) for p in episode_files)
     lengths = sorted(set(episodes["length"].astype(int)))
     attempts_path = root / "meta" / "attempts.parquet"
     composition, observed = None, []
     if attempts_path.is_file():
         attempts = pd.read_parquet(attempts_path)
+        absent = [c for c in ATTEMPT_COLUMNS if c not in attempts.columns]
+        if absent:
+            raise ValueError(f"{attempts_path} lacks column(s) {', '.join(absent)}")
         composition = _composition(attempts, splits)
         observed = _observed_ranges(attempts)
         if composition["n_kept"] != info["total_episodes"]:

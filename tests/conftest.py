@@ -14,7 +14,7 @@ from builder.config import BuildConfig, PerturbationConfig
 def tiny_dataset(tmp_path_factory):
     """Factory: ``tiny_dataset(task, n_episodes=3, image_size="48x64", seed=0, slip=False) -> Path``.
 
-    Each distinct request is built once per test session with the paper's perturbations.
+    Each distinct request is built once per test session with the default perturbations.
     """
     built: dict[tuple, Path] = {}
 
@@ -24,7 +24,7 @@ def tiny_dataset(tmp_path_factory):
             root = tmp_path_factory.mktemp(f"{task}_{n_episodes}_{seed}") / "ds"
             cfg = BuildConfig(
                 task=task, root=str(root), n_episodes=n_episodes, seed=seed, image_size=image_size, workers=2,
-                perturbation=PerturbationConfig.table_i(task, slip=slip),
+                perturbation=PerturbationConfig.default(task, slip=slip),
             )
             build(cfg, progress=False)
             built[key] = root

@@ -113,7 +113,8 @@ def test_load_errors(tiny_dataset, tmp_path):
     copy_root = tmp_path / "copy"
     shutil.copytree(tiny_dataset("transfer"), copy_root)
     info_file = copy_root / "meta" / "info.json"
-    info = json.loads(info_file.read_text())
+    original = info_file.read_text()
+    info = json.loads(original)
     info_file.write_text(json.dumps({**info, "splits": {"train": info["splits"]["train"]}}))
     with pytest.raises(ValueError, match="'train' and 'test' splits"):
         load_task(str(copy_root))
@@ -121,6 +122,7 @@ def test_load_errors(tiny_dataset, tmp_path):
     info_file.write_text(json.dumps(info))
     with pytest.raises(ValueError, match=r"lacks the columns \['observation.effort'\]"):
         load_task(str(copy_root))
+    info_file.write_text(original)
     (copy_root / "meta" / "attempts.parquet").unlink()
     with pytest.raises(FileNotFoundError, match="attempts.parquet"):
         load_task(str(copy_root))

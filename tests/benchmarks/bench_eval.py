@@ -1,0 +1,71 @@
+"""Benchmark: the whole eval of built datasets, against a naive loader measured in the same run.
+
+Usage::
+
+    python tests/benchmarks/bench_eval.py --root datasets/transfer --root datasets/insertion
+
+It times (1) ``evaluate`` with the default noise ladder on every root (the issue's budget: at most
+30 s for the two 500-episode datasets on the 2-core dev machine), (2) the loader alone, and (3) the
+naive path, ``LeRobotDataset.__getitem__`` over every frame of a few episodes (it decodes one video
+frame per row), and prints the loader's speed-up per episode over the naive path.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+
+def naive_seconds_per_episode(root: str, n_episodes: int) -> float:
+    """Read ``n_episodes`` whole episodes frame by frame through ``__getitem__``."""
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
+
+    ds = LeRobotDataset("bench/naive", root=root)
+    ends = ds.meta.episodes["dataset_to_index"]
+    starts = ds.meta.episodes["dataset_from_index"]
+    start = time.perf_counter()
+    for ep in range(min(n_episodes, ds.meta.total_episodes)):
+        for i in range(starts[ep], ends[ep]):
+            ds[i]
+    return (time.perf_counter() - start) / min(n_episodes, ds.meta.total_episodes)
+
+
+def main() -> None:
+    """Run the benchmark and print its timings."""
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--root", action="append", required=True, help="dataset root (repeatable)")
+    parser.add_argument("--naive-episodes", type=int, default=2, help="episodes read by the naive path")
+    parser.add_argument("--noise", default="clean,quantized,0.01,0.03,0.1")
+    args = parser.parse_args()
+
+    start = time.perf_counter()
+    from eval.config import EvalConfig
+    from eval.evaluate import evaluate
+    from eval.load import load_task
+
+    import_s = time.perf_counter() - start
+    with tempfile.TemporaryDirectory() as out:
+        start = time.perf_counter()
+        results = evaluate(EvalConfig(roots=tuple(args.root), out=str(Path(out) / "eval"),
+                                      noise=tuple(args.noise.split(","))))
+        eval_s = time.perf_counter() - start
+    n_episodes = sum(d["n_episodes"] for d in results["datasets"])
+    print(f"imports: {import_s:.2f} s")
+    print(f"evaluate ({len(args.root)} datasets, {n_episodes} episodes, noise {args.noise}): {eval_s:.2f} s "
+          f"(load {results['timing_s']['load']:.2f} s) -> {'within' if eval_s <= 30 else 'OVER'} the 30 s budget")
+    fits = [e["fit_score_s"] for e in results["per_task"]]
+    print(f"fit+score: {len(fits)} runs, {sum(fits):.2f} s total, {max(fits):.2f} s the slowest")
+
+    start = time.perf_counter()
+    data = load_task(args.root[0])
+    load_s = (time.perf_counter() - start) / len(data.episodes)
+    naive_s = naive_seconds_per_episode(args.root[0], args.naive_episodes)
+    print(f"load per episode: {1000 * load_s:.1f} ms (arrow columns + one decoded frame)")
+    print(f"naive __getitem__ per episode: {1000 * naive_s:.1f} ms ({args.naive_episodes} episodes)")
+    print(f"speed-up of the loader over the naive path: {naive_s / load_s:.0f}x")
+
+
+if __name__ == "__main__":
+    main()

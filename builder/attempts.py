@@ -58,8 +58,15 @@ def run_attempt(spec: AttemptSpec, index: int, keep_record: bool = True) -> Atte
     task = get_task(spec.task)
     p = spec.perturbation
     setup = draw_setup(
-        task, spec.seed, index, p.planar_jitter_m, p.yaw_jitter_deg, p.friction_range, spec.plan_from,
-        slip_window=SLIP_WINDOW[spec.task] if p.slip else None, slip_velocity_range_m_s=SLIP_VELOCITY_RANGE_M_S,
+        task,
+        spec.seed,
+        index,
+        p.planar_jitter_m,
+        p.yaw_jitter_deg,
+        p.friction_range,
+        spec.plan_from,
+        slip_window=SLIP_WINDOW[spec.task] if p.slip else None,
+        slip_velocity_range_m_s=SLIP_VELOCITY_RANGE_M_S,
     )
     record = _simulator(spec.task).run(setup)
     fixture_final = record.fixture_pose[-1] if record.fixture_pose is not None else None
@@ -67,7 +74,9 @@ def run_attempt(spec: AttemptSpec, index: int, keep_record: bool = True) -> Atte
     mode = failure_mode(spec.task, record.object_pose[-1], record.grasp_site[-1], fixture_final)
     row = setup.to_row()
     row.update(robot_flag=flag, gt_success=mode == "none", failure_mode=mode)
-    for name, value in zip(("x_m", "y_m", "z_m", "qw", "qx", "qy", "qz"), record.object_pose[-1], strict=True):
+    for name, value in zip(
+        ("x_m", "y_m", "z_m", "qw", "qx", "qy", "qz"), record.object_pose[-1], strict=True
+    ):
         row[f"final_object_{name}"] = float(value)
     if fixture_final is not None:
         for name, value in zip(("x_m", "y_m", "z_m"), fixture_final[:3], strict=True):
@@ -95,6 +104,8 @@ def summarize(rows: list[dict], task: str) -> dict:
     }
     summary["false_success_rate"] = summary["false_success"] / len(flagged) if flagged else float("nan")
     summary["failure_modes"] = {m: sum(r["failure_mode"] == m for r in rows) for m in FAILURE_MODES[task]}
-    summary["failure_modes_flagged"] = {m: sum(r["failure_mode"] == m for r in flagged) for m in FAILURE_MODES[task]}
+    summary["failure_modes_flagged"] = {
+        m: sum(r["failure_mode"] == m for r in flagged) for m in FAILURE_MODES[task]
+    }
     summary["mean_physics_s"] = float(np.mean([r["physics_s"] for r in rows])) if rows else 0.0
     return summary

@@ -46,7 +46,9 @@ def simulate(cfg: SimulateConfig, progress: bool = True) -> dict:
         The :func:`builder.attempts.summarize` dict.
     """
     spec = AttemptSpec(cfg.task, cfg.seed, cfg.perturbation, cfg.plan_from)
-    blocks = [list(range(i, min(i + BLOCK_SIZE, cfg.n_attempts))) for i in range(0, cfg.n_attempts, BLOCK_SIZE)]
+    blocks = [
+        list(range(i, min(i + BLOCK_SIZE, cfg.n_attempts))) for i in range(0, cfg.n_attempts, BLOCK_SIZE)
+    ]
     backend = make_backend("local", cfg.workers)
     rows = []
     try:
@@ -109,7 +111,10 @@ def _run_physics(cfg: BuildConfig, spec: AttemptSpec, work: Path, backend, progr
     # Rewrite the log without a truncated tail before appending to it.
     log_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
     kept = sum(bool(r["robot_flag"]) for r in rows)
-    with open(log_path, "a") as log, _bar(progress, cfg.n_episodes, f"simulate {cfg.task}", initial=kept) as bar:
+    with (
+        open(log_path, "a") as log,
+        _bar(progress, cfg.n_episodes, f"simulate {cfg.task}", initial=kept) as bar,
+    ):
         while kept < cfg.n_episodes and len(rows) < cfg.max_attempts:
             start, stop = len(rows), min(len(rows) + 4 * backend.workers * BLOCK_SIZE, cfg.max_attempts)
             blocks = [list(range(i, min(i + BLOCK_SIZE, stop))) for i in range(start, stop, BLOCK_SIZE)]
@@ -199,7 +204,9 @@ def check_root(cfg: BuildConfig) -> str:
     if root.exists() and any(root.iterdir()):
         stored_path = root / BUILD_CONFIG_FILE
         if not stored_path.exists():
-            raise FileExistsError(f"root {root} exists, is not empty and holds no silentfail build; choose a new root")
+            raise FileExistsError(
+                f"root {root} exists, is not empty and holds no silentfail build; choose a new root"
+            )
         stored = BuildConfig.from_dict(json.loads(stored_path.read_text())["config"]).data_fingerprint()
         wanted = cfg.data_fingerprint()
         if stored != wanted:
@@ -209,7 +216,11 @@ def check_root(cfg: BuildConfig) -> str:
                 f"root {root} holds a build with a different config ({key}: stored {stored.get(key)!r}, "
                 f"requested {wanted[key]!r}); choose a new root"
             )
-        return "resume" if (root / WORK_DIR).exists() or not (root / "meta" / "info.json").exists() else "complete"
+        return (
+            "resume"
+            if (root / WORK_DIR).exists() or not (root / "meta" / "info.json").exists()
+            else "complete"
+        )
     ancestor = root
     while not ancestor.exists():
         ancestor = ancestor.parent
@@ -297,7 +308,10 @@ def build(cfg: BuildConfig, progress: bool = True) -> dict:
     summary = summarize(rows, cfg.task)
     kept_physics = sum(r["physics_s"] for r in rows if r["robot_flag"])
     summary.update(
-        status="built", root=str(root), episodes=len(kept), frames=len(kept) * EPISODE_STEPS,
+        status="built",
+        root=str(root),
+        episodes=len(kept),
+        frames=len(kept) * EPISODE_STEPS,
         splits={"train": cfg.n_episodes - cfg.n_test, "test": cfg.n_test},
         wall_s={"physics": t1 - t0, "shards": t2 - t1, "merge": t3 - t2},
         per_kept_episode_cpu_s={

@@ -12,6 +12,10 @@ Usage examples::
     # a quick one: 10 episodes, small frames
     silentfail build --task insertion --episodes 10 --root /tmp/ins --image-size 96x128
 
+    # the main job: both tasks at the default configuration, then eval and cards
+    silentfail reproduce
+    silentfail reproduce --episodes 20 --image-size 96x128 --datasets /tmp/quick --out /tmp/quick
+
     silentfail eval --root datasets/transfer --root datasets/insertion --out outputs/eval
     silentfail card --root datasets/transfer --results outputs/eval/results.json
 """
@@ -34,11 +38,19 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=None, help="simulate: attempts; build: kept episodes")
     p.add_argument("--seed", type=int, default=42, help="base seed (attempt i uses SeedSequence([seed, i]))")
     p.add_argument("--workers", type=int, default=0, help="worker processes (default: one per CPU)")
-    p.add_argument("--plan-from", choices=("nominal", "true"), default=None,
-                   help="object pose the controller plans from (default: the task's, see README)")
+    p.add_argument(
+        "--plan-from",
+        choices=("nominal", "true"),
+        default=None,
+        help="object pose the controller plans from (default: the task's, see README)",
+    )
     p.add_argument("--slip", action="store_true", help="add the slip pulse during the final hold")
-    p.add_argument("--preset", choices=("default", "paper"), default="default",
-                   help="perturbations and plan pose: the testbed's default, or the paper's Table I exactly")
+    p.add_argument(
+        "--preset",
+        choices=("default", "paper"),
+        default="default",
+        help="perturbations and plan pose: the testbed's default, or the paper's Table I exactly",
+    )
     p.add_argument("--no-perturb", action="store_true", help="nominal episodes, no perturbation")
     p.add_argument("--jitter-m", type=float, default=None, help="override the planar jitter half-width (m)")
     p.add_argument("--yaw-deg", type=float, default=None, help="override the yaw jitter half-width (deg)")
@@ -62,7 +74,8 @@ def _perturbation(args):
     return PerturbationConfig(
         planar_jitter_m=base.planar_jitter_m if args.jitter_m is None else args.jitter_m,
         yaw_jitter_deg=base.yaw_jitter_deg if args.yaw_deg is None else args.yaw_deg,
-        friction_range=friction, slip=args.slip,
+        friction_range=friction,
+        slip=args.slip,
     )
 
 
@@ -81,8 +94,12 @@ def _run_simulate(args) -> int:
 
     get_task(args.task)
     cfg = SimulateConfig(
-        task=args.task, n_attempts=100 if args.episodes is None else args.episodes, seed=args.seed,
-        perturbation=_perturbation(args), plan_from=_plan_from(args), workers=args.workers,
+        task=args.task,
+        n_attempts=100 if args.episodes is None else args.episodes,
+        seed=args.seed,
+        perturbation=_perturbation(args),
+        plan_from=_plan_from(args),
+        workers=args.workers,
     )
     print(json.dumps(simulate(cfg)))
     return 0
@@ -95,13 +112,51 @@ def _run_build(args) -> int:
 
     get_task(args.task)
     cfg = BuildConfig(
-        task=args.task, root=args.root, n_episodes=500 if args.episodes is None else args.episodes,
-        seed=args.seed, perturbation=_perturbation(args), plan_from=_plan_from(args),
-        image_size=args.image_size, workers=args.workers, vcodec=args.vcodec,
-        backend=args.backend, ray_address=args.address or "",
+        task=args.task,
+        root=args.root,
+        n_episodes=500 if args.episodes is None else args.episodes,
+        seed=args.seed,
+        perturbation=_perturbation(args),
+        plan_from=_plan_from(args),
+        image_size=args.image_size,
+        workers=args.workers,
+        vcodec=args.vcodec,
+        backend=args.backend,
+        ray_address=args.address or "",
     )
     summary = build(cfg)
     print(json.dumps(summary))
+    return 0
+
+
+def _run_reproduce(args) -> int:
+    from pathlib import Path
+
+    from dataset_card.card import CardConfig, write_card
+    from eval.config import EvalConfig
+    from eval.evaluate import evaluate
+
+    from .build import build
+    from .config import BuildConfig
+
+    roots = []
+    for task in ("transfer", "insertion"):
+        root = Path(args.datasets) / task
+        cfg = BuildConfig(
+            task=task,
+            root=str(root),
+            n_episodes=args.episodes,
+            seed=args.seed,
+            image_size=args.image_size,
+            workers=args.workers,
+        )
+        print(json.dumps(build(cfg)))
+        roots.append(str(root))
+    out = Path(args.out) / "eval"
+    evaluate(EvalConfig(roots=tuple(roots), out=str(out), seed=args.seed, overwrite=True))
+    for root in roots:
+        print(write_card(CardConfig(root=root, results=str(out / "results.json"))))
+    print(out / "report.md")
     return 0
 
 
@@ -124,6 +179,15 @@ def make_parser() -> argparse.ArgumentParser:
     bld.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
     bld.set_defaults(func=_run_build)
 
+    rep = sub.add_parser("reproduce", help="the main job: build both tasks, evaluate them, write their cards")
+    rep.add_argument("--episodes", type=int, default=500, help="kept episodes per task (default 500)")
+    rep.add_argument("--seed", type=int, default=42)
+    rep.add_argument("--image-size", default="480x640")
+    rep.add_argument("--workers", type=int, default=0)
+    rep.add_argument("--datasets", default="datasets", help="parent folder of the two dataset roots")
+    rep.add_argument("--out", default="outputs", help="eval outputs go to OUT/eval")
+    rep.set_defaults(func=_run_reproduce)
+
     for name in _STAGE_CLIS:
         try:
             module = importlib.import_module(name)
@@ -139,7 +203,9 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; one line on stderr and exit code 2 for bad input."""
     parser = make_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s")
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING, format="%(name)s: %(message)s"
+    )
     try:
         return args.func(args)
     except (ValueError, OSError, RuntimeError) as err:

@@ -61,7 +61,9 @@ class PerturbationConfig:
         if self.friction_range is not None:
             low, high = self.friction_range
             if not 0 < low <= high <= 2:
-                raise ValueError(f"friction_range must satisfy 0 < low <= high <= 2, got {self.friction_range!r}")
+                raise ValueError(
+                    f"friction_range must satisfy 0 < low <= high <= 2, got {self.friction_range!r}"
+                )
             object.__setattr__(self, "friction_range", (float(low), float(high)))
 
     @classmethod

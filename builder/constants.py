@@ -9,7 +9,10 @@ EPISODE_STEPS = 400
 ARM_JOINTS = ("waist", "shoulder", "elbow", "forearm_roll", "wrist_angle", "wrist_rotate")
 # The 14-dimensional ALOHA state/action order: six arm joints, then the normalized gripper, left then right.
 JOINT_NAMES = tuple(
-    [f"left_{j}" for j in ARM_JOINTS] + ["left_gripper"] + [f"right_{j}" for j in ARM_JOINTS] + ["right_gripper"]
+    [f"left_{j}" for j in ARM_JOINTS]
+    + ["left_gripper"]
+    + [f"right_{j}" for j in ARM_JOINTS]
+    + ["right_gripper"]
 )
 N_JOINTS = len(JOINT_NAMES)
 # Positions of the 12 arm joints (grippers excluded) inside the 14-vector.
@@ -20,7 +23,8 @@ GRIPPER_INDICES = (6, 13)
 GRIPPER_OPEN_M = 0.05800
 GRIPPER_CLOSED_M = 0.01844
 
-# Arm pose at the start of every episode (ACT's START_ARM_POSE): 6 arm joints then two finger slides, per side.
+# Arm pose at the start of every episode (ACT's START_ARM_POSE): per side, 6 arm joints then the
+# two finger slides.
 START_ARM_QPOS = (0.0, -0.96, 1.16, 0.0, -0.3, 0.0, 0.02239, -0.02239) * 2
 
 ROBOT_TYPE = "aloha"

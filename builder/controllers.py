@@ -4,8 +4,8 @@ A controller is open loop: at the first step it turns the object poses it plans 
 waypoints (time step, mocap position, mocap orientation, normalized gripper opening), one per arm,
 and the mocap targets are their piecewise-linear interpolation. Each mocap is welded to its gripper
 link at the offset the two bodies have in the model's reference pose, 13.5 cm along the gripper's
-pointing axis, so a mocap target is in effect a target for the point between the fingertips. The waypoint times and offsets follow
-ACT's pick-and-transfer and insertion policies; the code is our own.
+pointing axis, so a mocap target is in effect a target for the point between the fingertips. The
+waypoint times and offsets follow ACT's pick-and-transfer and insertion policies; the code is our own.
 """
 
 from __future__ import annotations
@@ -69,7 +69,9 @@ def interpolate(waypoints: list[Waypoint], n_steps: int = EPISODE_STEPS) -> ArmT
     """
     times = np.array([w.t for w in waypoints], dtype=float)
     if np.any(np.diff(times) <= 0) or times[0] != 0 or times[-1] < n_steps - 1:
-        raise ValueError(f"waypoint times must increase from 0 to at least {n_steps - 1}, got {times.tolist()}")
+        raise ValueError(
+            f"waypoint times must increase from 0 to at least {n_steps - 1}, got {times.tolist()}"
+        )
     steps = np.arange(n_steps, dtype=float)
     xyz = np.stack([np.interp(steps, times, [w.xyz[i] for w in waypoints]) for i in range(3)], axis=1)
     quats = np.stack([w.quat for w in waypoints])
@@ -89,7 +91,9 @@ LEVEL_QUAT = np.array([1.0, 0.0, 0.0, 0.0])
 
 
 def _wp(t, xyz, quat, gripper) -> Waypoint:
-    return Waypoint(t=t, xyz=np.asarray(xyz, dtype=float), quat=np.asarray(quat, dtype=float), gripper=gripper)
+    return Waypoint(
+        t=t, xyz=np.asarray(xyz, dtype=float), quat=np.asarray(quat, dtype=float), gripper=gripper
+    )
 
 
 def plan_transfer(left_start: np.ndarray, right_start: np.ndarray, cube_xyz: np.ndarray):
@@ -136,7 +140,9 @@ def plan_transfer(left_start: np.ndarray, right_start: np.ndarray, cube_xyz: np.
 INSERTION_LIFT_RIGHT_M = 0.00715
 
 
-def plan_insertion(left_start: np.ndarray, right_start: np.ndarray, peg_xyz: np.ndarray, socket_xyz: np.ndarray):
+def plan_insertion(
+    left_start: np.ndarray, right_start: np.ndarray, peg_xyz: np.ndarray, socket_xyz: np.ndarray
+):
     """Plan the mid-air insertion: each arm picks its object and the two meet along the x axis.
 
     Args:

@@ -77,11 +77,13 @@ def robot_flag(task: str, state: np.ndarray, action: np.ndarray) -> bool:
 
 def _rotation(quat: np.ndarray) -> np.ndarray:
     w, x, y, z = np.asarray(quat, dtype=float) / np.linalg.norm(quat)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def peg_in_socket(peg_pose: np.ndarray, socket_pose: np.ndarray) -> tuple[float, float, float]:
@@ -145,7 +147,11 @@ def failure_mode(
         gap, lateral, angle = peg_in_socket(object_pose, fixture_pose)
         if gap > SOCKET_HALF_LENGTH_M - PIN_HALF_LENGTH_M:
             return "not_inserted"  # the peg's end has not entered the socket's mouth
-        if gap > GT_INSERT_DEPTH_TOL_M or lateral > GT_INSERT_LATERAL_TOL_M or angle > GT_INSERT_ANGLE_TOL_DEG:
+        if (
+            gap > GT_INSERT_DEPTH_TOL_M
+            or lateral > GT_INSERT_LATERAL_TOL_M
+            or angle > GT_INSERT_ANGLE_TOL_DEG
+        ):
             return "not_seated"
         return "none"
     raise ValueError(f"task must be 'transfer' or 'insertion', got {task!r}")
@@ -160,5 +166,8 @@ def gt_success(
 
 def label_thresholds() -> dict[str, float]:
     """Every threshold above by name, for the dataset's metadata and card."""
-    return {name: value for name, value in globals().items()
-            if name.startswith(("FLAG_", "GT_", "TABLE_")) and isinstance(value, int | float)}
+    return {
+        name: value
+        for name, value in globals().items()
+        if name.startswith(("FLAG_", "GT_", "TABLE_")) and isinstance(value, int | float)
+    }

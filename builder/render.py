@@ -42,6 +42,7 @@ def top_camera(model: mujoco.MjModel, height: int, width: int, fast: bool = True
     data = mujoco.MjData(model)
     renderer = mujoco.Renderer(model, height=height, width=width)
     try:
+
         def draw(qpos: np.ndarray) -> np.ndarray:
             data.qpos[:] = qpos
             mujoco.mj_kinematics(model, data)

@@ -77,8 +77,13 @@ class Robot:
         self.finger_qpos = {s: model.joint(f"vx300s_{s}/left_finger").qposadr[0] for s in _SIDES}
         self.finger_dof = {s: model.joint(f"vx300s_{s}/left_finger").dofadr[0] for s in _SIDES}
         self.start_qpos = np.concatenate(
-            [[model.joint(f"vx300s_{s}/{j}").qposadr[0] for j in (*ARM_JOINTS, "left_finger", "right_finger")]
-             for s in _SIDES]
+            [
+                [
+                    model.joint(f"vx300s_{s}/{j}").qposadr[0]
+                    for j in (*ARM_JOINTS, "left_finger", "right_finger")
+                ]
+                for s in _SIDES
+            ]
         )
         joint_to_actuator = {int(model.actuator_trnid[a, 0]): a for a in range(model.nu)}
 
@@ -86,8 +91,9 @@ class Robot:
             return joint_to_actuator.get(int(model.joint(name).id))
 
         self.arm_act = {s: [actuator(f"vx300s_{s}/{j}") for j in ARM_JOINTS] for s in _SIDES}
-        self.finger_act = {s: (actuator(f"vx300s_{s}/left_finger"), actuator(f"vx300s_{s}/right_finger"))
-                           for s in _SIDES}
+        self.finger_act = {
+            s: (actuator(f"vx300s_{s}/left_finger"), actuator(f"vx300s_{s}/right_finger")) for s in _SIDES
+        }
         self.gripper_body = {s: model.body(f"vx300s_{s}/gripper_link").id for s in _SIDES}
 
     def reset(self, data: mujoco.MjData) -> None:
@@ -109,7 +115,10 @@ class Robot:
     def joint_state(self, data: mujoco.MjData) -> np.ndarray:
         """(14,) ALOHA joint positions: arm joints and the normalized gripper, left then right."""
         return np.concatenate(
-            [np.r_[data.qpos[self.arm_qpos[s]], normalize_gripper(data.qpos[self.finger_qpos[s]])] for s in _SIDES]
+            [
+                np.r_[data.qpos[self.arm_qpos[s]], normalize_gripper(data.qpos[self.finger_qpos[s]])]
+                for s in _SIDES
+            ]
         )
 
     def joint_velocity(self, data: mujoco.MjData) -> np.ndarray:
@@ -122,7 +131,10 @@ class Robot:
     def joint_effort(self, data: mujoco.MjData) -> np.ndarray:
         """(14,) actuator forces of the arm joints and of each gripper's left finger."""
         return np.concatenate(
-            [np.r_[data.actuator_force[self.arm_act[s]], data.actuator_force[self.finger_act[s][0]]] for s in _SIDES]
+            [
+                np.r_[data.actuator_force[self.arm_act[s]], data.actuator_force[self.finger_act[s][0]]]
+                for s in _SIDES
+            ]
         )
 
     def gripper_pose(self, data: mujoco.MjData, side: str) -> np.ndarray:
@@ -192,11 +204,14 @@ class Simulator:
         robot.reset(data)
         place_objects(model, data, self.task, setup)
         mujoco.mj_forward(model, data)
-        starts = {s: weld_consistent_mocap(model, i, robot.gripper_pose(data, s)) for i, s in enumerate(_SIDES)}
+        starts = {
+            s: weld_consistent_mocap(model, i, robot.gripper_pose(data, s)) for i, s in enumerate(_SIDES)
+        }
         for i, s in enumerate(_SIDES):
             data.mocap_pos[i], data.mocap_quat[i] = starts[s][:3], starts[s][3:]
-        trajectories: dict[str, ArmTrajectory] = dict(zip(_SIDES, self.plan(setup, starts["left"], starts["right"]),
-                                                          strict=True))
+        trajectories: dict[str, ArmTrajectory] = dict(
+            zip(_SIDES, self.plan(setup, starts["left"], starts["right"]), strict=True)
+        )
         targets = np.empty((EPISODE_STEPS + 1, 14))
         targets[0] = robot.joint_state(data)
         targets[0, [6, 13]] = 0.0  # the grippers start commanded closed
@@ -207,7 +222,10 @@ class Simulator:
                 robot.set_gripper(data, s, traj.gripper[t])
             mujoco.mj_step(model, data, nstep=SUBSTEPS)
             targets[t + 1] = robot.joint_state(data)
-            targets[t + 1, 6], targets[t + 1, 13] = trajectories["left"].gripper[t], trajectories["right"].gripper[t]
+            targets[t + 1, 6], targets[t + 1, 13] = (
+                trajectories["left"].gripper[t],
+                trajectories["right"].gripper[t],
+            )
         return targets
 
     def replay(self, setup: EpisodeSetup, targets: np.ndarray) -> EpisodeRecord:
@@ -243,14 +261,20 @@ class Simulator:
         for t in range(n):
             # Effort is the actuator force of the last physics substep, as a servo's current reading
             # lags its position reading; positions and velocities are those after the step.
-            state[t], velocity[t], effort[t] = robot.joint_state(data), robot.joint_velocity(data), robot.joint_effort(data)
+            state[t], velocity[t], effort[t] = (
+                robot.joint_state(data),
+                robot.joint_velocity(data),
+                robot.joint_effort(data),
+            )
             qpos[t] = data.qpos
             record_privileged(t)
             if t == setup.slip_step:
                 # The slip: the object's contacts turn slippery and it gets a push along the task's slip
                 # direction. Only the object is touched; the arm keeps replaying its commands.
                 apply_friction(model, task, SLIP_FRICTION)
-                data.qvel[object_dof : object_dof + 3] += setup.slip_velocity_m_s * np.asarray(task.slip_direction)
+                data.qvel[object_dof : object_dof + 3] += setup.slip_velocity_m_s * np.asarray(
+                    task.slip_direction
+                )
             for s, offset in (("left", 0), ("right", 7)):
                 for act, value in zip(robot.arm_act[s], actions[t, offset : offset + 6], strict=True):
                     data.ctrl[act] = value
@@ -259,8 +283,14 @@ class Simulator:
         mujoco.mj_forward(model, data)
         record_privileged(n)
         return EpisodeRecord(
-            state=state, velocity=velocity, effort=effort, action=actions.copy(), qpos=qpos,
-            object_pose=object_pose, fixture_pose=fixture_pose, grasp_site=grasp_site,
+            state=state,
+            velocity=velocity,
+            effort=effort,
+            action=actions.copy(),
+            qpos=qpos,
+            object_pose=object_pose,
+            fixture_pose=fixture_pose,
+            grasp_site=grasp_site,
         )
 
     def run(self, setup: EpisodeSetup) -> EpisodeRecord:

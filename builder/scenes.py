@@ -88,7 +88,9 @@ def load_scene(task: str, kind: SceneKind, fixes: bool = True) -> mujoco.MjModel
         ValueError: If the task or kind is unknown.
     """
     if (task, kind) not in _SCENE_FILES:
-        raise ValueError(f"no scene for task={task!r}, kind={kind!r}; tasks: transfer, insertion; kinds: ee, joint")
+        raise ValueError(
+            f"no scene for task={task!r}, kind={kind!r}; tasks: transfer, insertion; kinds: ee, joint"
+        )
     path = assets_dir() / _SCENE_FILES[(task, kind)]
     model = mujoco.MjModel.from_xml_path(str(path))
     if fixes:

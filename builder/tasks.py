@@ -53,7 +53,8 @@ class Task:
             rng: The episode's generator.
 
         Returns:
-            ``{"object": (3,), "fixture": (3,)}`` centre positions in metres (fixture only if the task has one).
+            ``{"object": (3,), "fixture": (3,)}`` centre positions in metres (the fixture only if the
+            task has one).
         """
         layout = {"object": _uniform_xy(rng, self.object_x_range_m, self.object_y_range_m)}
         if self.fixture_body is not None:

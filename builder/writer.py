@@ -102,16 +102,18 @@ def add_episode(dataset, record, frames: Iterable[np.ndarray], task: str, flag: 
     state, velocity = record.state.astype(np.float32), record.velocity.astype(np.float32)
     effort, action = record.effort.astype(np.float32), record.action.astype(np.float32)
     for t, frame in enumerate(frames):
-        dataset.add_frame({
-            STATE_KEY: state[t],
-            VELOCITY_KEY: velocity[t],
-            EFFORT_KEY: effort[t],
-            ACTION_KEY: action[t],
-            IMAGE_KEY: frame,
-            ROBOT_FLAG_KEY: flag_col,
-            GT_SUCCESS_KEY: success_col,
-            "task": task,
-        })
+        dataset.add_frame(
+            {
+                STATE_KEY: state[t],
+                VELOCITY_KEY: velocity[t],
+                EFFORT_KEY: effort[t],
+                ACTION_KEY: action[t],
+                IMAGE_KEY: frame,
+                ROBOT_FLAG_KEY: flag_col,
+                GT_SUCCESS_KEY: success_col,
+                "task": task,
+            }
+        )
     dataset.save_episode()
 
 

@@ -134,15 +134,21 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
+# Decoding threads per video file. OpenCV releases the GIL while decoding, and its seek decodes up
+# to ~16 frames before the target, so two captures over halves of a file halve the wall time.
+DECODE_THREADS = 2
+
+
 def decode_final_frames(path: Path, timestamps_s: list[float], fps: int) -> list[np.ndarray]:
     """Decode single frames of one video file at the given timestamps.
 
-    OpenCV seeks to each frame (cheap: LeRobot's encoders use a 2-frame GOP). OpenCV's bundled FFmpeg
-    has no AV1 decoder, so an AV1 file (LeRobot's default codec) falls back to PyAV.
+    OpenCV seeks to each frame (LeRobot's encoders use a 2-frame GOP, so a seek decodes a few frames,
+    never the episode). OpenCV's bundled FFmpeg has no AV1 decoder, so an AV1 file (LeRobot's default
+    codec) falls back to PyAV.
 
     Args:
         path: The mp4 file.
-        timestamps_s: Timestamps (s) within the file, one per wanted frame.
+        timestamps_s: Ascending timestamps (s) within the file, one per wanted frame.
         fps: Frame rate of the file (Hz).
 
     Returns:
@@ -151,16 +157,29 @@ def decode_final_frames(path: Path, timestamps_s: list[float], fps: int) -> list
     Raises:
         ValueError: If a frame cannot be decoded by either backend.
     """
+    from concurrent.futures import ThreadPoolExecutor
+
+    n_chunks = max(1, min(DECODE_THREADS, len(timestamps_s) // 8))
+    chunks = [list(c) for c in np.array_split(np.asarray(timestamps_s, float), n_chunks)]
+    with ThreadPoolExecutor(n_chunks) as pool:
+        decoded = list(pool.map(lambda chunk: _decode_opencv(path, chunk, fps), chunks))
+    if any(d is None for d in decoded):
+        return _decode_pyav(path, timestamps_s, fps)
+    return [frame for chunk in decoded for frame in chunk]
+
+
+def _decode_opencv(path: Path, timestamps_s: list[float], fps: int) -> list[np.ndarray] | None:
     import cv2
 
-    cap = cv2.VideoCapture(str(path))
+    # One FFmpeg thread per capture: the parallelism is across captures (measured faster here).
+    cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG, [cv2.CAP_PROP_N_THREADS, 1])
     frames = []
     try:
         for ts in timestamps_s:
             ok = cap.isOpened() and cap.set(cv2.CAP_PROP_POS_FRAMES, round(ts * fps))
             ok, bgr = cap.read() if ok else (False, None)
             if not ok:
-                return _decode_pyav(path, timestamps_s, fps)
+                return None
             frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
     finally:
         cap.release()

@@ -18,12 +18,19 @@ def tiny_dataset(tmp_path_factory):
     """
     built: dict[tuple, Path] = {}
 
-    def make(task: str, n_episodes: int = 3, image_size: str = "48x64", seed: int = 0, slip: bool = False) -> Path:
+    def make(
+        task: str, n_episodes: int = 3, image_size: str = "48x64", seed: int = 0, slip: bool = False
+    ) -> Path:
         key = (task, n_episodes, image_size, seed, slip)
         if key not in built:
             root = tmp_path_factory.mktemp(f"{task}_{n_episodes}_{seed}") / "ds"
             cfg = BuildConfig(
-                task=task, root=str(root), n_episodes=n_episodes, seed=seed, image_size=image_size, workers=2,
+                task=task,
+                root=str(root),
+                n_episodes=n_episodes,
+                seed=seed,
+                image_size=image_size,
+                workers=2,
                 perturbation=PerturbationConfig.default(task, slip=slip),
             )
             build(cfg, progress=False)

@@ -34,7 +34,9 @@ def naive_seconds_per_episode(root: str, n_episodes: int) -> float:
 
 def main() -> None:
     """Run the benchmark and print its timings."""
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--root", action="append", required=True, help="dataset root (repeatable)")
     parser.add_argument("--naive-episodes", type=int, default=2, help="episodes read by the naive path")
     parser.add_argument("--noise", default="clean,quantized,0.01,0.03,0.1")
@@ -48,13 +50,18 @@ def main() -> None:
     import_s = time.perf_counter() - start
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
-        results = evaluate(EvalConfig(roots=tuple(args.root), out=str(Path(out) / "eval"),
-                                      noise=tuple(args.noise.split(","))))
+        results = evaluate(
+            EvalConfig(
+                roots=tuple(args.root), out=str(Path(out) / "eval"), noise=tuple(args.noise.split(","))
+            )
+        )
         eval_s = time.perf_counter() - start
     n_episodes = sum(d["n_episodes"] for d in results["datasets"])
     print(f"imports: {import_s:.2f} s")
-    print(f"evaluate ({len(args.root)} datasets, {n_episodes} episodes, noise {args.noise}): {eval_s:.2f} s "
-          f"(load {results['timing_s']['load']:.2f} s) -> {'within' if eval_s <= 30 else 'OVER'} the 30 s budget")
+    print(
+        f"evaluate ({len(args.root)} datasets, {n_episodes} episodes, noise {args.noise}): {eval_s:.2f} s "
+        f"(load {results['timing_s']['load']:.2f} s): {'within' if eval_s <= 30 else 'OVER'} the 30 s budget"
+    )
     fits = [e["fit_score_s"] for e in results["per_task"]]
     print(f"fit+score: {len(fits)} runs, {sum(fits):.2f} s total, {max(fits):.2f} s the slowest")
 

@@ -8,7 +8,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pandas as pd
 import pytest
 
@@ -75,8 +74,17 @@ def test_attempts_table_accounts_for_every_attempt(tiny_dataset, task):
 
 
 def _cfg(root, **kw):
-    return BuildConfig(**{"task": "transfer", "root": str(root), "n_episodes": 2, "seed": 0, "image_size": "32x48",
-                          "workers": 2, **kw})
+    return BuildConfig(
+        **{
+            "task": "transfer",
+            "root": str(root),
+            "n_episodes": 2,
+            "seed": 0,
+            "image_size": "32x48",
+            "workers": 2,
+            **kw,
+        }
+    )
 
 
 def test_same_command_twice_gives_identical_data(tmp_path, tiny_dataset):
@@ -92,8 +100,24 @@ def test_resume_after_sigkill_matches_an_uninterrupted_build(tmp_path):
     """A build killed mid-way (SIGKILL to its process group) and rerun ends with the same data."""
     ref, killed = tmp_path / "ref", tmp_path / "killed"
     build(_cfg(ref, n_episodes=4), progress=False)
-    cmd = [sys.executable, "-m", "builder.cli", "build", "--task", "transfer", "--episodes", "4", "--seed", "0",
-           "--image-size", "32x48", "--workers", "2", "--root", str(killed)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "builder.cli",
+        "build",
+        "--task",
+        "transfer",
+        "--episodes",
+        "4",
+        "--seed",
+        "0",
+        "--image-size",
+        "32x48",
+        "--workers",
+        "2",
+        "--root",
+        str(killed),
+    ]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     shards = killed / ".work" / "shards"
     deadline = time.time() + 240
@@ -107,7 +131,9 @@ def test_resume_after_sigkill_matches_an_uninterrupted_build(tmp_path):
     pd.testing.assert_frame_equal(_data_frames(ref), _data_frames(killed))
     assert not (killed / ".work").exists()
     ref_attempts, new_attempts = pd.read_parquet(ref / ATTEMPTS_FILE), pd.read_parquet(killed / ATTEMPTS_FILE)
-    pd.testing.assert_frame_equal(ref_attempts.drop(columns="physics_s"), new_attempts.drop(columns="physics_s"))
+    pd.testing.assert_frame_equal(
+        ref_attempts.drop(columns="physics_s"), new_attempts.drop(columns="physics_s")
+    )
 
 
 def _cli(*args):
@@ -119,7 +145,10 @@ def _cli(*args):
     [
         (["build", "--task", "stack", "--root", "{tmp}/x"], "task must be one of"),
         (["build", "--task", "transfer", "--episodes", "0", "--root", "{tmp}/x"], "n_episodes must be"),
-        (["build", "--task", "transfer", "--image-size", "480by640", "--root", "{tmp}/x"], "image_size must be HxW"),
+        (
+            ["build", "--task", "transfer", "--image-size", "480by640", "--root", "{tmp}/x"],
+            "image_size must be HxW",
+        ),
         (["build", "--task", "transfer", "--root", "/proc/silentfail"], "cannot write root"),
         (["simulate", "--task", "transfer", "--episodes", "-3"], "n_attempts must be"),
     ],

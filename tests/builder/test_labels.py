@@ -19,7 +19,7 @@ def _arms(left_gripper: float, right_gripper: float, tracking_error: float = 0.0
 
 
 def test_transfer_flag_needs_left_holding_and_right_open():
-    """robot_flag(transfer) fires only when the left fingers are stopped by an object and the right is open."""
+    """robot_flag(transfer) fires only if the left fingers are stopped by an object and the right is open."""
     assert robot_flag("transfer", *_arms(0.6, 0.97))
     assert not robot_flag("transfer", *_arms(0.08, 0.97))  # closed on nothing
     assert not robot_flag("transfer", *_arms(0.6, 0.3))  # right still closed
@@ -91,11 +91,11 @@ def test_peg_in_socket_geometry():
 @pytest.mark.parametrize(
     ("peg", "mode"),
     [
-        (dict(dx=0.1015), "none"),
-        (dict(dx=0.1040), "not_seated"),  # 4 mm short of the pin
-        (dict(dx=0.1010, dz=-0.007), "not_seated"),  # riding on the socket wall
-        (dict(dx=0.1010, yaw_deg=25), "not_seated"),
-        (dict(dx=0.15), "not_inserted"),
+        ({"dx": 0.1015}, "none"),
+        ({"dx": 0.1040}, "not_seated"),  # 4 mm short of the pin
+        ({"dx": 0.1010, "dz": -0.007}, "not_seated"),  # riding on the socket wall
+        ({"dx": 0.1010, "yaw_deg": 25}, "not_seated"),
+        ({"dx": 0.15}, "not_inserted"),
     ],
 )
 def test_insertion_modes(peg, mode):

@@ -38,8 +38,9 @@ def test_slip_moves_object_not_arm_commands(task):
     sim, spec_task = Simulator(get_task(task)), get_task(task)
     plain = sim.run(draw_setup(spec_task, 42, 0, 0, 0, None, "true"))
     step = SLIP_WINDOW[task][0]
-    slip_setup = draw_setup(spec_task, 42, 0, 0, 0, None, "true", slip_window=(step, step),
-                            slip_velocity_range_m_s=(0.8, 0.8))
+    slip_setup = draw_setup(
+        spec_task, 42, 0, 0, 0, None, "true", slip_window=(step, step), slip_velocity_range_m_s=(0.8, 0.8)
+    )
     slipped = sim.run(slip_setup)
     assert np.array_equal(slipped.action, plain.action)
     assert np.array_equal(slipped.state[: step + 1], plain.state[: step + 1])
@@ -50,7 +51,9 @@ def test_slip_moves_object_not_arm_commands(task):
 
 def test_slip_draws_are_recorded():
     """With slip on, each attempt records a step inside the window and a speed inside the range."""
-    row = run_attempt(AttemptSpec("transfer", 42, PerturbationConfig(slip=True), "true"), 0, keep_record=False).row
+    row = run_attempt(
+        AttemptSpec("transfer", 42, PerturbationConfig(slip=True), "true"), 0, keep_record=False
+    ).row
     low, high = SLIP_WINDOW["transfer"]
     assert low <= row["slip_step"] <= high
     assert SLIP_VELOCITY_RANGE_M_S[0] <= row["slip_velocity_m_s"] <= SLIP_VELOCITY_RANGE_M_S[1]

@@ -27,7 +27,7 @@ def test_weld_torquescale_fix_is_applied_only_to_ee_scenes():
     assert len(welds) == 2
     assert np.allclose(fixed.eq_data[welds, 10], WELD_TORQUESCALE)
     assert np.allclose(raw.eq_data[welds, 10], 1.0)
-    assert WELD_TORQUESCALE == pytest.approx(19.95, abs=0.01)
+    assert pytest.approx(19.95, abs=0.01) == WELD_TORQUESCALE
 
 
 def test_unknown_scene_is_a_clear_error():

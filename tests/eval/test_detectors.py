@@ -23,7 +23,9 @@ def synthetic_episodes(n, seed=0, signal=1.0):
     episodes = []
     for i, label in enumerate(labels):
         scale = 1 + signal * 0.2 * label + 0.05 * rng.standard_normal()
-        velocity = scale * np.sin(2 * np.pi * 0.5 * t)[:, None] * np.ones(14) + 0.01 * rng.standard_normal((T, 14))
+        velocity = scale * np.sin(2 * np.pi * 0.5 * t)[:, None] * np.ones(14) + 0.01 * rng.standard_normal(
+            (T, 14)
+        )
         frame = np.full((16, 16, 3), 90, np.uint8)
         frame[4:8, 4 + 4 * label : 8 + 4 * label] = (220, 0, 0)
         z = np.zeros((T, 14), np.float32)
@@ -45,7 +47,10 @@ def test_episodes_and_features_agree(cls):
     features = cls().featurize(episodes)
     on_features = clone(cls(max_iter=20)).fit(features, labels).predict_proba(features)
     np.testing.assert_allclose(on_episodes, on_features)
-    assert features.shape == (40, {"proprio": 39, "vision": 3, "force": 78, "fused": 81, "episode_index": 1}[cls.name])
+    assert features.shape == (
+        40,
+        {"proprio": 39, "vision": 3, "force": 78, "fused": 81, "episode_index": 1}[cls.name],
+    )
 
 
 def test_signal_is_found_and_shuffled_labels_score_at_chance():
@@ -56,8 +61,12 @@ def test_signal_is_found_and_shuffled_labels_score_at_chance():
     assert metrics.auroc(y_test, detectors.false_success_score(detector, test)) > 0.9
     rng = np.random.default_rng(3)
     chance = [
-        metrics.auroc(y_test, detectors.false_success_score(
-            detectors.ProprioDetector().fit(train, rng.permutation(y_train)), test))
+        metrics.auroc(
+            y_test,
+            detectors.false_success_score(
+                detectors.ProprioDetector().fit(train, rng.permutation(y_train)), test
+            ),
+        )
         for _ in range(5)
     ]
     assert 0.35 < np.mean(chance) < 0.65
@@ -74,7 +83,8 @@ def test_single_class_fit_predicts_it():
 def test_load_detector(tmp_path):
     """A user's detector class is imported from a file; bad specs raise clear errors."""
     path = tmp_path / "mine.py"
-    path.write_text(textwrap.dedent("""
+    path.write_text(
+        textwrap.dedent("""
         import numpy as np
         from eval.detectors import Detector
 
@@ -83,7 +93,8 @@ def test_load_detector(tmp_path):
 
             def featurize(self, episodes):
                 return np.array([[np.abs(ep.velocity).mean()] for ep in episodes])
-    """))
+    """)
+    )
     cls = detectors.load_detector(f"{path}:MeanSpeed")
     episodes, labels = synthetic_episodes(30)
     assert detectors.false_success_score(cls().fit(episodes, labels), episodes).shape == (30,)

@@ -48,8 +48,15 @@ def test_results_shape(evaluated):
     """Each entry has an aggregated dict with intervals and per-episode scores; diagnostics per level."""
     results, _ = evaluated
     entry = results["per_task"][0]
-    assert set(entry["aggregated"]) >= {"accuracy", "fs_recall", "ts_recall", "macro_f1", "balanced_accuracy",
-                                        "auroc", "precision_at_95_recall"}
+    assert set(entry["aggregated"]) >= {
+        "accuracy",
+        "fs_recall",
+        "ts_recall",
+        "macro_f1",
+        "balanced_accuracy",
+        "auroc",
+        "precision_at_95_recall",
+    }
     assert set(entry["aggregated"]["fs_recall"]) == {"point", "ci_low", "ci_high"}
     assert set(entry["per_episode"][0]) == {"episode_index", "score"}
     for dataset in results["datasets"]:
@@ -62,14 +69,19 @@ def test_results_shape(evaluated):
 def test_tiny_splits_degrade_to_nan_with_a_note(evaluated):
     """A one-class test split gives NaN AUROC in memory, null in JSON, and a note in the report."""
     results, out = evaluated
-    single = [d for d in results["datasets"] if d["n_test"] < 2 or len(set(load_task(d["root"]).y[
-        load_task(d["root"]).test])) < 2]
+    single = [
+        d
+        for d in results["datasets"]
+        if d["n_test"] < 2 or len(set(load_task(d["root"]).y[load_task(d["root"]).test])) < 2
+    ]
     assert single, "the tiny builds have one test episode"
     name = single[0]["name"]
     entry = next(e for e in results["per_task"] if e["dataset"] == name)
     assert math.isnan(entry["aggregated"]["auroc"]["point"])
     on_disk = json.loads((out / "results.json").read_text())
-    assert next(e for e in on_disk["per_task"] if e["dataset"] == name)["aggregated"]["auroc"]["point"] is None
+    assert (
+        next(e for e in on_disk["per_task"] if e["dataset"] == name)["aggregated"]["auroc"]["point"] is None
+    )
     assert any(name in note and "undefined" in note for note in results["notes"])
     assert "undefined" in (out / "report.md").read_text()
 
@@ -98,12 +110,25 @@ def test_cli_eval(tiny_dataset, tmp_path, capsys):
     parser = argparse.ArgumentParser(prog="silentfail")
     cli.register(parser.add_subparsers())
     root = str(tiny_dataset("transfer"))
-    args = parser.parse_args(["eval", "--root", root, "--out", str(tmp_path / "o"), "--noise", "clean",
-                              "--no-figures", "--n-bootstrap", "100"])
+    args = parser.parse_args(
+        [
+            "eval",
+            "--root",
+            root,
+            "--out",
+            str(tmp_path / "o"),
+            "--noise",
+            "clean",
+            "--no-figures",
+            "--n-bootstrap",
+            "100",
+        ]
+    )
     assert args.func(args) == 0
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
-    assert set(summary["fs_recall"]) == {f"transfer/{d}" for d in
-                                         ("proprio", "vision", "force", "fused", "episode_index")}
+    assert set(summary["fs_recall"]) == {
+        f"transfer/{d}" for d in ("proprio", "vision", "force", "fused", "episode_index")
+    }
 
 
 def test_load_errors(tiny_dataset, tmp_path):

@@ -63,7 +63,7 @@ def test_names_and_batching():
 
 
 def test_window_features_and_joint_rms():
-    """Speed 1, 2, 3, 4 in the four windows over a peak of 4 gives 0.25 .. 1; joint RMS of constant c is |c|."""
+    """Window speeds 1, 2, 3, 4 over a peak of 4 give 0.25 .. 1; joint RMS of a constant c is |c|."""
     v = np.zeros((T, 14))
     for k in range(4):
         v[k * 100 : (k + 1) * 100, 0] = k + 1
@@ -84,7 +84,7 @@ def _frame(height, width, box, color=(200, 0, 0), background=(90, 90, 90)):
 
 
 def test_vision_known_blob():
-    """A 10x20 red blob at rows 40-50, cols 100-120 of a 120x160 frame: centroid (110/160, 45/120), area 200/19200."""
+    """A 10x20 red blob at rows 40-50, cols 100-120 of 120x160: centroid (110/160, 45/120), area 200/19200."""
     frame = _frame(120, 160, (40, 50, 100, 120))
     frame[0:10, 0:10] = (0, 0, 220)  # a blue socket must not count
     cx, cy, area = features.vision_features(frame)

@@ -14,7 +14,16 @@ from eval.evaluate import controls, evaluate
 from eval.load import Episode, TaskData, load_task
 from tests.eval.test_detectors import synthetic_episodes
 
-OBSERVABLE_FIELDS = {"episode_index", "state", "velocity", "effort", "action", "final_frame", "joint_names", "fps"}
+OBSERVABLE_FIELDS = {
+    "episode_index",
+    "state",
+    "velocity",
+    "effort",
+    "action",
+    "final_frame",
+    "joint_names",
+    "fps",
+}
 PRIVILEGED_WORDS = (b"gt_success", b"robot_flag", b"failure_mode", b"attempt", b"friction", b"object_")
 
 
@@ -49,9 +58,10 @@ def test_episode_holds_only_observable_channels(tiny_dataset):
 
 
 def test_detectors_receive_episodes_and_train_labels_only(tiny_dataset, tmp_path):
-    """Through the harness a user detector gets Episode lists; labels only in fit, only for the train split."""
+    """Through the harness a user detector gets Episode lists, and labels only in fit, for the train split."""
     spy = tmp_path / "spy.py"
-    spy.write_text(textwrap.dedent("""
+    spy.write_text(
+        textwrap.dedent("""
         import numpy as np
         from eval.detectors import Detector
 
@@ -69,10 +79,19 @@ def test_detectors_receive_episodes_and_train_labels_only(tiny_dataset, tmp_path
             def predict_proba(self, episodes):
                 type(self).calls.append(("predict_proba", [type(e).__name__ for e in episodes], None))
                 return super().predict_proba(episodes)
-    """))
+    """)
+    )
     root = str(tiny_dataset("transfer"))
-    evaluate(EvalConfig(roots=(root,), out=str(tmp_path / "out"), noise=("clean",), detectors=(f"{spy}:Spy",),
-                        n_bootstrap=100, figures=False))
+    evaluate(
+        EvalConfig(
+            roots=(root,),
+            out=str(tmp_path / "out"),
+            noise=("clean",),
+            detectors=(f"{spy}:Spy",),
+            n_bootstrap=100,
+            figures=False,
+        )
+    )
     calls = detectors.load_detector(f"{spy}:Spy").calls
     data = load_task(root)
     assert [c[0] for c in calls] == ["fit", "predict_proba"]
@@ -96,8 +115,17 @@ def test_final_frame_matches_lerobot_decoding(tiny_dataset):
 def _task_data(labels, episodes):
     n = len(labels)
     split = int(0.7 * n)
-    return TaskData(root="synthetic", task="transfer", build={}, episodes=tuple(episodes), y=np.asarray(labels),
-                    robot_flag=np.ones(n, bool), train=np.arange(split), test=np.arange(split, n), attempts=None)
+    return TaskData(
+        root="synthetic",
+        task="transfer",
+        build={},
+        episodes=tuple(episodes),
+        y=np.asarray(labels),
+        robot_flag=np.ones(n, bool),
+        train=np.arange(split),
+        test=np.arange(split, n),
+        attempts=None,
+    )
 
 
 def test_leak_audit_scores_at_chance_and_catches_an_ordering_leak():
@@ -110,7 +138,10 @@ def test_leak_audit_scores_at_chance_and_catches_an_ordering_leak():
     data = _task_data(honest, episodes)
     index = blocks["episode_index"]
     detector = detectors.EpisodeIndexDetector().fit(index[data.train], honest[data.train])
-    assert abs(metrics.auroc(honest[data.test], detectors.false_success_score(detector, index[data.test])) - 0.5) < 0.15
+    assert (
+        abs(metrics.auroc(honest[data.test], detectors.false_success_score(detector, index[data.test])) - 0.5)
+        < 0.15
+    )
     assert abs(controls(data, blocks, cfg)["leak_audit_train_cv_auroc"] - 0.5) < 0.15
     leaky = (np.arange(200) // 20) % 2  # labels in runs of 20 episodes
     assert controls(_task_data(leaky, episodes), blocks, cfg)["leak_audit_train_cv_auroc"] > 0.9

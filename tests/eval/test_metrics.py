@@ -11,8 +11,15 @@ from eval import metrics
 # Hand-checked: TP=2 (0.9, 0.8), FN=1 (0.2), TN=1 (0.1), FP=1 (0.6).
 Y = np.array([1, 1, 1, 0, 0])
 S = np.array([0.9, 0.8, 0.2, 0.1, 0.6])
-ALL = [metrics.accuracy, metrics.false_success_recall, metrics.true_success_recall, metrics.macro_f1,
-       metrics.balanced_accuracy, metrics.auroc, metrics.precision_at_recall]
+ALL = [
+    metrics.accuracy,
+    metrics.false_success_recall,
+    metrics.true_success_recall,
+    metrics.macro_f1,
+    metrics.balanced_accuracy,
+    metrics.auroc,
+    metrics.precision_at_recall,
+]
 
 
 def test_hand_checked_values():

@@ -13,18 +13,26 @@ FPS = 50
 def _episode(state, velocity=None, index=0):
     velocity = np.zeros_like(state) if velocity is None else velocity
     z = np.zeros_like(state)
-    return Episode(index, state.astype(np.float32), velocity.astype(np.float32), z + 1.0, z,
-                   np.zeros((8, 8, 3), np.uint8), NAMES, FPS)
+    return Episode(
+        index,
+        state.astype(np.float32),
+        velocity.astype(np.float32),
+        z + 1.0,
+        z,
+        np.zeros((8, 8, 3), np.uint8),
+        NAMES,
+        FPS,
+    )
 
 
 def test_hardware_constants():
     """A 12-bit encoder tick is 2*pi/4096 = 1.534e-3 rad; one tick per step at 50 Hz reads 0.077 rad/s."""
-    assert noise.TICK_RAD == pytest.approx(1.534e-3, abs=1e-6)
-    assert noise.TICK_RAD * FPS == pytest.approx(0.0767, abs=1e-4)
+    assert pytest.approx(1.534e-3, abs=1e-6) == noise.TICK_RAD
+    assert pytest.approx(0.0767, abs=1e-4) == noise.TICK_RAD * FPS
 
 
 def test_quantized_ramp():
-    """A slow ramp quantizes to whole ticks within half a tick, and its finite differences read 0 or one tick."""
+    """A slow ramp quantizes to whole ticks within half a tick; its finite differences read 0 or one tick."""
     slope_ticks = 0.3  # ticks per step
     q = np.arange(400)[:, None] * slope_ticks * noise.TICK_RAD + 0.1
     quantized = noise.quantize(q)
@@ -57,7 +65,7 @@ def test_clean_level_is_identity():
 
 
 def test_quantized_level_models_only_arm_position_and_velocity():
-    """Quantized: arm positions on the tick grid, velocity recomputed from them; grippers and effort untouched."""
+    """Quantized: arm positions on ticks, velocity recomputed from them; grippers and effort untouched."""
     t = np.arange(400) / FPS
     state = np.tile(0.5 * np.sin(t)[:, None], (1, 14)) + 0.01
     ep = _episode(state, velocity=np.full((400, 14), 9.0))
@@ -67,8 +75,9 @@ def test_quantized_level_models_only_arm_position_and_velocity():
     np.testing.assert_allclose(ticks, np.round(ticks), atol=1e-3)
     np.testing.assert_array_equal(out.state[:, [6, 13]], ep.state[:, [6, 13]])
     np.testing.assert_array_equal(out.velocity[:, [6, 13]], ep.velocity[:, [6, 13]])
-    np.testing.assert_allclose(out.velocity[:, arm], noise.finite_difference(noise.quantize(ep.state[:, arm]), FPS),
-                               atol=1e-5)
+    np.testing.assert_allclose(
+        out.velocity[:, arm], noise.finite_difference(noise.quantize(ep.state[:, arm]), FPS), atol=1e-5
+    )
     assert out.effort is ep.effort and out.final_frame is ep.final_frame
     assert not out.state.flags.writeable and not out.velocity.flags.writeable
     assert out.state.dtype == ep.state.dtype == np.float32

@@ -174,7 +174,7 @@ def weld_consistent_mocap(model: mujoco.MjModel, weld: int, gripper_pose: np.nda
 class Simulator:
     """Both scenes of one task, compiled once and reused for every attempt of a worker."""
 
-    def __init__(self, task: Task, fixes: bool = True):
+    def __init__(self, task: Task, fixes: bool | frozenset[str] = True):
         """Compile the end-effector and joint scenes of ``task``."""
         self.task = task
         self.ee_model = load_scene(task.name, "ee", fixes=fixes)

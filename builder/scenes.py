@@ -57,29 +57,35 @@ def assets_dir():
     return root
 
 
-def apply_mujoco3_fixes(model: mujoco.MjModel) -> None:
+MUJOCO3_FIXES = frozenset({"weld_torquescale", "no_multiccd"})
+
+
+def apply_mujoco3_fixes(model: mujoco.MjModel, fixes: frozenset[str] = MUJOCO3_FIXES) -> None:
     """Restore the contact and weld behaviour the scripted ALOHA controllers were tuned on (in place).
 
     Args:
         model: A compiled ALOHA scene.
+        fixes: Which fixes to apply (all by default; a subset only to measure each one's effect).
     """
-    welds = np.flatnonzero(model.eq_type == mujoco.mjtEq.mjEQ_WELD)
-    model.eq_data[welds, _WELD_TORQUESCALE_INDEX] = WELD_TORQUESCALE
+    if "weld_torquescale" in fixes:
+        welds = np.flatnonzero(model.eq_type == mujoco.mjtEq.mjEQ_WELD)
+        model.eq_data[welds, _WELD_TORQUESCALE_INDEX] = WELD_TORQUESCALE
     # MuJoCo 3.8 enabled multi-point CCD for mesh contacts by default (up to 4 contact points); the
     # replayed peg then stops 0.2-1.5 mm short of the pin. Disabling it restores the contact model
     # of the earlier releases. Older 3.x releases have no such flag (multi-CCD was opt-in there).
     multiccd = getattr(mujoco.mjtDisableBit, "mjDSBL_MULTICCD", None)
-    if multiccd is not None:
+    if "no_multiccd" in fixes and multiccd is not None:
         model.opt.disableflags |= int(multiccd)
 
 
-def load_scene(task: str, kind: SceneKind, fixes: bool = True) -> mujoco.MjModel:
+def load_scene(task: str, kind: SceneKind, fixes: bool | frozenset[str] = True) -> mujoco.MjModel:
     """Compile one ALOHA scene from gym-aloha's assets.
 
     Args:
         task: ``"transfer"`` or ``"insertion"``.
         kind: ``"ee"`` (mocap-driven) or ``"joint"`` (position-actuated).
-        fixes: Apply :func:`apply_mujoco3_fixes`. Off only to measure what they change.
+        fixes: Apply :func:`apply_mujoco3_fixes` (True), none of them (False), or the named subset.
+            Anything but True only serves to measure what the fixes change.
 
     Returns:
         The compiled model.
@@ -94,5 +100,5 @@ def load_scene(task: str, kind: SceneKind, fixes: bool = True) -> mujoco.MjModel
     path = assets_dir() / _SCENE_FILES[(task, kind)]
     model = mujoco.MjModel.from_xml_path(str(path))
     if fixes:
-        apply_mujoco3_fixes(model)
+        apply_mujoco3_fixes(model, MUJOCO3_FIXES if fixes is True else frozenset(fixes))
     return model

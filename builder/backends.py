@@ -37,10 +37,24 @@ class LocalBackend:
 
 
 class RayBackend:
-    """Units as Ray tasks; a task whose worker dies is retried by Ray (the units are idempotent)."""
+    """Units as Ray tasks; a task whose worker dies is retried by Ray (the units are idempotent).
+
+    Requirements on the cluster:
+
+    * A filesystem shared by the driver and every node, holding the dataset root: units read and
+      write ``ROOT/.work`` by path, and only the attempts' rows travel through Ray. A local cluster
+      (``ray start --head`` on this machine, or none, so one is started) always has it; on several
+      machines put the root on NFS or similar, at the same absolute path everywhere.
+    * ``silentfail`` and its dependencies installed on every node (the units are imported by name).
+
+    A retried unit starts over: a physics unit rewrites its ``.npz`` files (each replaced atomically)
+    and a shard unit deletes its ``.tmp`` directory first, so a kill leaves no duplicate or partial data.
+    """
 
     def __init__(self, address: str = "", max_retries: int = 5):
         """Connect to the cluster at ``address``, or start a local one when it is empty.
+
+        An already initialized Ray (``ray.init`` by the caller) is used as it is.
 
         Raises:
             ValueError: If ray is not installed.
@@ -50,7 +64,9 @@ class RayBackend:
         except ImportError as err:
             raise ValueError("backend 'ray' needs the ray extra: pip install 'silentfail[ray]'") from err
         self._ray = ray
-        if not ray.is_initialized():
+        # Shut down at close only what this backend started; a caller's Ray session stays up.
+        self._owns_session = not ray.is_initialized()
+        if self._owns_session:
             ray.init(address=address or None, log_to_driver=False, include_dashboard=False)
         self._max_retries = max_retries
         self.workers = int(ray.cluster_resources().get("CPU", 1))
@@ -62,7 +78,13 @@ class RayBackend:
         return (self._ray.get(ref) for ref in refs)
 
     def close(self) -> None:
-        """Leave the cluster running; it may be shared."""
+        """Disconnect from Ray if this backend connected.
+
+        A cluster at ``address`` keeps running; a local one started here stops with it. A Ray session
+        the caller initialized is left alone.
+        """
+        if self._owns_session:
+            self._ray.shutdown()
 
 
 def make_backend(kind: str, workers: int, address: str = ""):

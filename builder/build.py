@@ -158,16 +158,24 @@ def _shard_unit(cfg_dict: dict, shard: int, attempts: list[int], work: str) -> d
     timings = {"render_s": 0.0, "write_s": 0.0}
     dataset = create_dataset(tmp, f"{cfg.repo_id}_shard{shard}", cfg.image_size, cfg.vcodec)
     with top_camera(model, *cfg.image_size) as draw:
+
+        def frames(qpos):
+            # Frames are drawn one at a time as the writer takes them, so the encoder thread encodes
+            # frame t while frame t + 1 is drawn, and a worker holds one frame, not a whole episode
+            # (400 frames are 369 MB at 480x640). The time spent drawing is counted as render.
+            for q in qpos:
+                t = time.perf_counter()
+                frame = draw(q)
+                timings["render_s"] += time.perf_counter() - t
+                yield frame
+
         for index in attempts:
             record = _load_record(Path(work) / "physics" / f"attempt_{index:06d}.npz")
             row = _row_labels(record, cfg.task)
-            frames = []
-            t0 = time.perf_counter()
-            frames = [draw(q) for q in record.qpos]
-            t1 = time.perf_counter()
-            add_episode(dataset, record, frames, task.description, row["robot_flag"], row["gt_success"])
-            timings["render_s"] += t1 - t0
-            timings["write_s"] += time.perf_counter() - t1
+            t0, render_before = time.perf_counter(), timings["render_s"]
+            labels = row["robot_flag"], row["gt_success"]
+            add_episode(dataset, record, frames(record.qpos), task.description, *labels)
+            timings["write_s"] += time.perf_counter() - t0 - (timings["render_s"] - render_before)
     t0 = time.perf_counter()
     dataset.finalize()
     timings["write_s"] += time.perf_counter() - t0

@@ -18,6 +18,10 @@ Usage examples::
 
     silentfail eval --root datasets/transfer --root datasets/insertion --out outputs/eval
     silentfail card --root datasets/transfer --results outputs/eval/results.json
+
+    # the build benchmark (from a source checkout): a one-minute smoke check, then the full run
+    silentfail bench --quick
+    silentfail bench
 """
 
 from __future__ import annotations
@@ -28,9 +32,10 @@ import json
 import logging
 import sys
 
-# Subcommands owned by the later stages; each module exposes register(subparsers). They are
-# imported only to add their parsers, and import their heavy dependencies inside their handlers.
-_STAGE_CLIS = ("eval.cli", "eval.leaderboard_cli", "dataset_card.cli")
+# Subcommands owned by the later stages, and the builder's benchmark; each module exposes
+# register(subparsers). They are imported only to add their parsers, and import their heavy
+# dependencies inside their handlers.
+_STAGE_CLIS = ("eval.cli", "eval.leaderboard_cli", "dataset_card.cli", "builder.bench_cli")
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:

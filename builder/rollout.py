@@ -190,8 +190,13 @@ class Simulator:
             return plan_transfer(left_start, right_start, np.array(setup.plan_xyz))
         return plan_insertion(left_start, right_start, np.array(setup.plan_xyz), np.array(setup.fixture_xyz))
 
-    def end_effector_pass(self, setup: EpisodeSetup) -> np.ndarray:
+    def end_effector_pass(self, setup: EpisodeSetup, final_poses: dict | None = None) -> np.ndarray:
         """Run the scripted controller through the mocap welds.
+
+        Args:
+            setup: The attempt.
+            final_poses: If given, filled with the pass's own final ``object_pose`` (7,),
+                ``grasp_site`` (3,) and ``fixture_pose`` (7,) or None, to judge the pass by itself.
 
         Returns:
             (T + 1, 14) joint targets for the replay: measured arm joints at steps 0..T, with the

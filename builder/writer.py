@@ -18,6 +18,7 @@ import numpy as np
 from .constants import (
     ACTION_KEY,
     EFFORT_KEY,
+    EPISODE_STEPS,
     FPS,
     GT_SUCCESS_KEY,
     IMAGE_KEY,
@@ -36,6 +37,12 @@ logger = logging.getLogger(__name__)
 # libx264's default quality, and the vision features (colour thresholds) are unaffected by it.
 VIDEO_GOP = 2
 H264_CRF = 23
+# Frames lerobot's streaming encoder may queue per episode. When its queue is full for 0.1 s it DROPS
+# the frame (with only a log warning), and the video comes out shorter than the episode's rows: seen
+# on the loaded 2-core dev machine with its default of 30 (396 of 400 frames). A queue that holds a
+# whole episode never blocks, so no frame is dropped; frames are fed as they are drawn, so it is
+# normally near empty.
+ENCODER_QUEUE_FRAMES = EPISODE_STEPS + 1
 
 
 def dataset_features(image_size: tuple[int, int]) -> dict:
@@ -70,10 +77,14 @@ def create_dataset(root: Path, repo_id: str, image_size: tuple[int, int], vcodec
     """Start a new LeRobot dataset at ``root`` (which must not exist) with streaming video encoding.
 
     Streaming encoding feeds frames straight into the encoder instead of writing a PNG per frame
-    first, which cuts lerobot's writing cost per frame by about 40 %.
+    first, which cuts lerobot's writing cost per frame by about 40 %. Its queue holds a whole
+    episode (see ``ENCODER_QUEUE_FRAMES``).
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    import datasets
+
+    datasets.disable_progress_bars()  # one bar per saved episode otherwise
     return LeRobotDataset.create(
         repo_id=repo_id,
         fps=FPS,
@@ -84,6 +95,7 @@ def create_dataset(root: Path, repo_id: str, image_size: tuple[int, int], vcodec
         rgb_encoder=encoder_config(vcodec),
         streaming_encoding=True,
         encoder_threads=1,
+        encoder_queue_maxsize=ENCODER_QUEUE_FRAMES,
     )
 
 

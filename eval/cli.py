@@ -6,7 +6,7 @@ Usage examples::
     silentfail eval --root datasets/transfer --root datasets/insertion --out outputs/eval
 
     # Three seeds of one task, clean data only, plus a detector of your own
-    silentfail eval --root ds/transfer_s1 --root ds/transfer_s2 --root ds/transfer_s3 \\
+    silentfail eval --root ds/transfer_s1 --root ds/transfer_s2 --root ds/transfer_s3 \
         --noise clean --detector my_detector.py:MyDetector --out outputs/seeds
 
 Writes ``OUT/results.json``, ``OUT/report.md``, ``OUT/predictions/*.csv`` and ``OUT/fig*.png``;

@@ -73,7 +73,10 @@ def aggregate(y_true: np.ndarray, score: np.ndarray, cfg: EvalConfig) -> dict:
 
 
 def _instantiate(cls: type, seed: int):
-    detector = cls()
+    try:
+        detector = cls()
+    except TypeError as err:
+        raise ValueError(f"detector {cls.__name__} must be constructible without arguments: {err}") from err
     if hasattr(detector, "get_params") and "random_state" in detector.get_params():
         detector.set_params(random_state=seed)
     return detector
@@ -228,9 +231,9 @@ def _evaluate_dataset(name: str, data: TaskData, levels: list[NoiseLevel], class
     notes = []
     if len(np.unique(y_test)) < 2:
         kind = "false" if y_test[0] else "true"
+        undefined = "TS recall" if y_test[0] else "FS recall, precision at 95% recall"
         notes.append(
-            f"{name}: the test split holds only {kind} successes, so AUROC, precision at 95% recall "
-            "and one of the two recalls are undefined (NaN)."
+            f"{name}: the test split holds only {kind} successes; AUROC and {undefined} are undefined."
         )
     if len(np.unique(data.y[data.train])) < 2:
         notes.append(f"{name}: the train split holds a single class; detectors predict it everywhere.")
@@ -356,6 +359,9 @@ def evaluate(cfg: EvalConfig) -> dict:
         raise FileExistsError(f"out must be a directory, got the file {str(out)!r}")
     levels = [parse_level(name) for name in cfg.noise]
     classes = list(BUILTIN_DETECTORS) + [load_detector(spec) for spec in cfg.detectors]
+    names = [detector_name(_instantiate(c, cfg.seed)) for c in classes]
+    if len(set(names)) != len(names):
+        raise ValueError(f"detectors must have distinct names, got {names!r}")
     datasets = [load_task(root) for root in cfg.roots]  # everything is checked before anything is written
     load_s = time.perf_counter() - start
     results = {
@@ -363,7 +369,7 @@ def evaluate(cfg: EvalConfig) -> dict:
         "noise_levels": [
             {"name": lv.name, "sigma_rad_s": lv.sigma_rad_s, "description": lv.description} for lv in levels
         ],
-        "detectors": [detector_name(_instantiate(c, cfg.seed)) for c in classes],
+        "detectors": names,
         "datasets": [],
         "per_task": [],
         "notes": [],

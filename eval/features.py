@@ -125,6 +125,15 @@ def window_features(
     return np.divide(windows.mean(axis=-1), peak, out=np.zeros(windows.shape[:-1]), where=peak > 0)
 
 
+def _red_mask_u8(frame: np.ndarray) -> np.ndarray:
+    import cv2
+
+    hsv = cv2.cvtColor(np.ascontiguousarray(frame, dtype=np.uint8), cv2.COLOR_RGB2HSV)
+    low = cv2.inRange(hsv, (0, RED_MIN_SATURATION, RED_MIN_VALUE), (RED_HUE_MAX, 255, 255))
+    high = cv2.inRange(hsv, (RED_HUE_WRAP_MIN, RED_MIN_SATURATION, RED_MIN_VALUE), (179, 255, 255))
+    return cv2.bitwise_or(low, high)
+
+
 def red_mask(frame: np.ndarray) -> np.ndarray:
     """Pixels of the red object in an RGB frame.
 
@@ -134,12 +143,7 @@ def red_mask(frame: np.ndarray) -> np.ndarray:
     Returns:
         (H, W) bool mask.
     """
-    import cv2
-
-    hsv = cv2.cvtColor(np.ascontiguousarray(frame, dtype=np.uint8), cv2.COLOR_RGB2HSV)
-    low = cv2.inRange(hsv, (0, RED_MIN_SATURATION, RED_MIN_VALUE), (RED_HUE_MAX, 255, 255))
-    high = cv2.inRange(hsv, (RED_HUE_WRAP_MIN, RED_MIN_SATURATION, RED_MIN_VALUE), (179, 255, 255))
-    return (low | high) > 0
+    return _red_mask_u8(frame) > 0
 
 
 def vision_features(frame: np.ndarray) -> np.ndarray:
@@ -156,12 +160,16 @@ def vision_features(frame: np.ndarray) -> np.ndarray:
         (3,) ``[centroid_x, centroid_y, area_fraction]``; the centroid is NaN when no pixel is red
         (the gradient-boosted detectors treat NaN as missing).
     """
-    mask = red_mask(frame)
+    import cv2
+
+    mask = _red_mask_u8(frame)
     height, width = mask.shape
-    rows, cols = np.nonzero(mask)
-    if rows.size == 0:
+    m = cv2.moments(mask, binaryImage=True)  # m00: pixel count; m10, m01: sums of column and row indices
+    if m["m00"] == 0:
         return np.array([np.nan, np.nan, 0.0])
-    return np.array([(cols.mean() + 0.5) / width, (rows.mean() + 0.5) / height, rows.size / mask.size])
+    return np.array(
+        [(m["m10"] / m["m00"] + 0.5) / width, (m["m01"] / m["m00"] + 0.5) / height, m["m00"] / mask.size]
+    )
 
 
 def stack_channel(episodes: Sequence, channel: str) -> np.ndarray:

@@ -7,7 +7,7 @@ attempts table, which the harness never hands to a detector.
 
 Frame data are read column-wise from the LeRobot dataset's Arrow table (``hf_dataset``), never through
 ``__getitem__``, which would decode a video frame per row. Of the video only each episode's final frame
-is decoded, by seeking OpenCV to it.
+is decoded, by seeking to it in the mp4 file and time range that LeRobot's episode metadata give.
 """
 
 from __future__ import annotations
@@ -134,52 +134,51 @@ def _frozen(a: np.ndarray) -> np.ndarray:
     return a
 
 
-# Decoding threads per video file. OpenCV releases the GIL while decoding, and its seek decodes up
-# to ~16 frames before the target, so two captures over halves of a file halve the wall time.
-DECODE_THREADS = 2
+DECODERS = ("pyav", "opencv")
 
 
-def decode_final_frames(path: Path, timestamps_s: list[float], fps: int) -> list[np.ndarray]:
-    """Decode single frames of one video file at the given timestamps.
+def decode_final_frames(
+    path: Path, timestamps_s: list[float], fps: int, decoder: str = "pyav"
+) -> list[np.ndarray]:
+    """Decode single frames of one video file at the given timestamps, never the whole video.
 
-    OpenCV seeks to each frame (LeRobot's encoders use a 2-frame GOP, so a seek decodes a few frames,
-    never the episode). OpenCV's bundled FFmpeg has no AV1 decoder, so an AV1 file (LeRobot's default
-    codec) falls back to PyAV.
+    Each frame is reached by a seek to the keyframe before it; LeRobot's encoders use a 2-frame GOP,
+    so PyAV then decodes at most two frames. OpenCV's FFmpeg seek instead lands 16 frames early and
+    decodes forward (``cap_ffmpeg_impl.hpp``): the same pixels, but at 480x640 it took 10-18 ms a
+    frame here against PyAV's 2.4 ms, the difference between meeting the 30 s budget for two
+    500-episode datasets and missing it. OpenCV's bundled FFmpeg also has no AV1 decoder (LeRobot's
+    default codec). So PyAV is the default and OpenCV remains selectable.
 
     Args:
         path: The mp4 file.
         timestamps_s: Ascending timestamps (s) within the file, one per wanted frame.
         fps: Frame rate of the file (Hz).
+        decoder: ``"pyav"`` or ``"opencv"``.
 
     Returns:
         One (H, W, 3) uint8 RGB frame per timestamp, in order.
 
     Raises:
-        ValueError: If a frame cannot be decoded by either backend.
+        ValueError: On an unknown decoder, or a frame that cannot be decoded.
     """
-    from concurrent.futures import ThreadPoolExecutor
-
-    n_chunks = max(1, min(DECODE_THREADS, len(timestamps_s) // 8))
-    chunks = [list(c) for c in np.array_split(np.asarray(timestamps_s, float), n_chunks)]
-    with ThreadPoolExecutor(n_chunks) as pool:
-        decoded = list(pool.map(lambda chunk: _decode_opencv(path, chunk, fps), chunks))
-    if any(d is None for d in decoded):
+    if decoder == "pyav":
         return _decode_pyav(path, timestamps_s, fps)
-    return [frame for chunk in decoded for frame in chunk]
+    if decoder == "opencv":
+        return _decode_opencv(path, timestamps_s, fps)
+    raise ValueError(f"decoder must be one of {DECODERS}, got {decoder!r}")
 
 
-def _decode_opencv(path: Path, timestamps_s: list[float], fps: int) -> list[np.ndarray] | None:
+def _decode_opencv(path: Path, timestamps_s: list[float], fps: int) -> list[np.ndarray]:
     import cv2
 
-    # One FFmpeg thread per capture: the parallelism is across captures (measured faster here).
-    cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG, [cv2.CAP_PROP_N_THREADS, 1])
+    cap = cv2.VideoCapture(str(path))
     frames = []
     try:
         for ts in timestamps_s:
             ok = cap.isOpened() and cap.set(cv2.CAP_PROP_POS_FRAMES, round(ts * fps))
             ok, bgr = cap.read() if ok else (False, None)
             if not ok:
-                return None
+                raise ValueError(f"OpenCV cannot decode the frame at {ts:.3f} s of {path}")
             frames.append(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
     finally:
         cap.release()
@@ -248,11 +247,13 @@ def _open(source: str):
     raise FileNotFoundError(f"dataset root {source!r} is neither a directory nor a Hub repo id")
 
 
-def load_task(source: str) -> TaskData:
+def load_task(source: str, decoder: str = "pyav") -> TaskData:
     """Load one silentfail dataset through ``LeRobotDataset``.
 
     Args:
         source: A dataset root directory, or a Hub repo id.
+        decoder: Video decoder of the final frames, ``"pyav"`` or ``"opencv"`` (see
+            :func:`decode_final_frames`).
 
     Returns:
         The dataset's observable episodes, labels, split and attempts table.
@@ -263,6 +264,8 @@ def load_task(source: str) -> TaskData:
     """
     import pandas as pd
 
+    if decoder not in DECODERS:
+        raise ValueError(f"decoder must be one of {DECODERS}, got {decoder!r}")
     ds = _open(source)
     root = Path(ds.root)
     splits = ds.meta.info.splits
@@ -295,7 +298,7 @@ def load_task(source: str) -> TaskData:
     frames = {}
     for path, items in by_file.items():
         items.sort(key=lambda item: item[1])
-        decoded = decode_final_frames(path, [ts for _, ts in items], fps)
+        decoded = decode_final_frames(path, [ts for _, ts in items], fps, decoder)
         frames.update(zip([ep for ep, _ in items], decoded, strict=True))
 
     episodes = tuple(

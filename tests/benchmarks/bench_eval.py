@@ -13,6 +13,7 @@ frame per row), and prints the loader's speed-up per episode over the naive path
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -57,6 +58,7 @@ def main() -> None:
         )
         eval_s = time.perf_counter() - start
     n_episodes = sum(d["n_episodes"] for d in results["datasets"])
+    print(f"load average (1, 5, 15 min) on {os.cpu_count()} cores: {os.getloadavg()}; timings scale with it")
     print(f"imports: {import_s:.2f} s")
     print(
         f"evaluate ({len(args.root)} datasets, {n_episodes} episodes, noise {args.noise}): {eval_s:.2f} s "

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 
 import mujoco
-import numpy as np
 
 from builder.labels import failure_mode, robot_flag
 from builder.perturb import draw_setup
@@ -28,28 +27,13 @@ SUBSETS = {
 
 
 def ee_success(sim: Simulator, setup) -> bool:
-    """Whether the end-effector pass itself ends with the object at its target."""
-    captured = {}
-    original = mujoco.mj_step
-
-    def spy(model, data, nstep=1):
-        original(model, data, nstep=nstep)
-        if model is sim.ee_model:
-            captured["data"] = data
-
-    mujoco.mj_step = spy
-    try:
-        sim.end_effector_pass(setup)
-    finally:
-        mujoco.mj_step = original
-    data, task = captured["data"], sim.task
-    obj = np.r_[data.body(task.object_body).xpos, data.body(task.object_body).xquat]
-    receiver = "left" if task.name == "transfer" else "right"
-    site = sim.ee_robot.tool_point(data, receiver)
-    fixture = None
-    if task.fixture_body:
-        fixture = np.r_[data.body(task.fixture_body).xpos, data.body(task.fixture_body).xquat]
-    return failure_mode(task.name, obj, site, fixture) == "none"
+    """Whether the end-effector pass by itself ends with the object at its target."""
+    final: dict = {}
+    sim.end_effector_pass(setup, final_poses=final)
+    return (
+        failure_mode(sim.task.name, final["object_pose"], final["grasp_site"], final["fixture_pose"])
+        == "none"
+    )
 
 
 def main() -> None:
@@ -69,7 +53,9 @@ def main() -> None:
                 ee_ok += ee_success(sim, setup)
                 record = sim.run(setup)
                 fixture = record.fixture_pose[-1] if record.fixture_pose is not None else None
-                replay_ok += failure_mode(name, record.object_pose[-1], record.grasp_site[-1], fixture) == "none"
+                replay_ok += (
+                    failure_mode(name, record.object_pose[-1], record.grasp_site[-1], fixture) == "none"
+                )
                 flagged += robot_flag(name, record.state, record.action)
             print(f"{name:<10} {label:<24} {ee_ok:>10} {replay_ok:>10} {flagged:>8}", flush=True)
 

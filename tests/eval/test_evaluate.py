@@ -69,13 +69,9 @@ def test_results_shape(evaluated):
 def test_tiny_splits_degrade_to_nan_with_a_note(evaluated):
     """A one-class test split gives NaN AUROC in memory, null in JSON, and a note in the report."""
     results, out = evaluated
-    single = [
-        d
-        for d in results["datasets"]
-        if d["n_test"] < 2 or len(set(load_task(d["root"]).y[load_task(d["root"]).test])) < 2
-    ]
-    assert single, "the tiny builds have one test episode"
-    name = single[0]["name"]
+    undefined = [e for e in results["per_task"] if math.isnan(e["aggregated"]["auroc"]["point"])]
+    assert undefined, "a 3-episode build tests on one episode, so AUROC is undefined"
+    name = undefined[0]["dataset"]
     entry = next(e for e in results["per_task"] if e["dataset"] == name)
     assert math.isnan(entry["aggregated"]["auroc"]["point"])
     on_disk = json.loads((out / "results.json").read_text())

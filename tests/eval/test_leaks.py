@@ -100,7 +100,7 @@ def test_detectors_receive_episodes_and_train_labels_only(tiny_dataset, tmp_path
 
 
 def test_final_frame_matches_lerobot_decoding(tiny_dataset):
-    """The one frame decoded with OpenCV equals LeRobot's own decoding of each episode's last frame."""
+    """The one decoded final frame equals LeRobot's own decoding of it, with either decoder."""
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     root = tiny_dataset("transfer")
@@ -110,6 +110,10 @@ def test_final_frame_matches_lerobot_decoding(tiny_dataset):
     for ep in data.episodes:
         theirs = ds[ends[ep.episode_index] - 1]["observation.images.top"].numpy().transpose(1, 2, 0)
         assert np.abs(ep.final_frame / 255.0 - theirs).mean() < 0.02
+    # The default PyAV seek and OpenCV's seek decode the same pixels.
+    with_opencv = load_task(str(root), decoder="opencv")
+    for ours, cv in zip(data.episodes, with_opencv.episodes, strict=True):
+        np.testing.assert_array_equal(ours.final_frame, cv.final_frame)
 
 
 def _task_data(labels, episodes):

@@ -1,0 +1,561 @@
+"""Benchmark: the builder against its floor and against ACT's way of recording, measured in one run.
+
+Usage::
+
+    silentfail bench                     # 480x640: builds of 10 and 100 kept episodes, floor, reference
+    silentfail bench --quick             # smoke check in about a minute (small frames, tiny builds)
+    python tests/benchmarks/bench_build.py --sizes 10 --ref-episodes 2
+
+What it measures, all on this machine and in this run:
+
+* **ours**: real builds (``silentfail build`` in a subprocess) of each ``--sizes`` kept episodes. Per kept
+  episode: the build's wall time (``build()``'s three phases), the CPU time of its whole process tree,
+  and the worker-seconds the build reports for physics, render, and encode+write. Also the peak
+  memory of the process tree (sum of RSS, sampled every 0.05 s) and of its largest process.
+* **floor**: the same work with nothing around it, serially in this process, on the first kept
+  episodes of the largest build: physics of both passes (``Simulator.run``), drawing 400 top-camera
+  frames with the builder's settings (``top_camera``, no shadows or MSAA), and encoding those 400
+  frames with the builder's codec settings straight through PyAV. Divided over the cores used.
+* **reference**: ACT's ``record_sim_episodes.py`` pattern on the same episodes: the end-effector pass
+  and the joint replay, each rendering top, angle and front_close at the scenes' default quality
+  (shadows, 4x MSAA) after the reset and after every control step. Writing its HDF5 is excluded,
+  which makes the reference faster than ACT's script, so reference/ours is a lower bound.
+
+The ratios ours/floor (goal <= 1.2) and reference/ours (goal >= 30) are printed per wall second and
+per CPU second. Markdown tables go to stdout and a JSON object of every number is its last line.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+CAMERAS = ("top", "angle", "front_close")  # the three cameras ACT's sim environments render
+GOAL_OURS_OVER_FLOOR = 1.2
+GOAL_REFERENCE_OVER_OURS = 30.0
+RSS_SAMPLE_S = 0.05
+
+
+@contextmanager
+def _clock(out: dict, key: str):
+    """Store ``(wall_s, cpu_s)`` of the block in ``out[key]``; CPU counts every thread of this process."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    yield
+    out[key] = (time.perf_counter() - wall, time.process_time() - cpu)
+
+
+# --- ours: a real build in a subprocess -------------------------------------------------------------
+
+
+def _sample_tree_rss(pid: int, peak: dict, stop: threading.Event) -> None:
+    import psutil
+
+    try:
+        root = psutil.Process(pid)
+    except psutil.Error:
+        return
+    while not stop.is_set():
+        total = 0
+        try:
+            procs = [root, *root.children(recursive=True)]
+        except psutil.Error:
+            break
+        for proc in procs:
+            try:
+                total += proc.memory_info().rss
+            except psutil.Error:
+                continue
+        peak["tree_rss_b"] = max(peak.get("tree_rss_b", 0), total)
+        stop.wait(RSS_SAMPLE_S)
+
+
+def run_build(task: str, n_episodes: int, image_size: str, workers: int, seed: int, root: Path) -> dict:
+    """Build ``n_episodes`` kept episodes with the CLI; time it and watch its memory.
+
+    Returns:
+        The build's JSON summary plus ``process_wall_s``, ``tree_cpu_s`` (user + system of the CLI
+        process and every worker), ``peak_tree_rss_mb`` (sampled sum of RSS) and ``peak_process_rss_mb``
+        (the largest single process, from the kernel's ``ru_maxrss``).
+
+    Raises:
+        RuntimeError: If the build fails.
+    """
+    cmd = [
+        sys.executable,
+        "-m",
+        "builder.cli",
+        "build",
+        "--task",
+        task,
+        "--episodes",
+        str(n_episodes),
+        "--seed",
+        str(seed),
+        "--image-size",
+        image_size,
+        "--workers",
+        str(workers),
+        "--root",
+        str(root),
+    ]
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        start = time.perf_counter()
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err)
+        peak, stop = {}, threading.Event()
+        sampler = threading.Thread(target=_sample_tree_rss, args=(proc.pid, peak, stop), daemon=True)
+        sampler.start()
+        # wait4 gives the rusage of the CLI process and of every worker it reaped: CPU and max RSS.
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - start
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        stop.set()
+        sampler.join()
+        out.seek(0)
+        err.seek(0)
+        stdout, stderr = out.read(), err.read()
+    if proc.returncode != 0:
+        raise RuntimeError(f"build of {n_episodes} episodes failed: {stderr.strip().splitlines()[-1:]}")
+    summary = json.loads(stdout.strip().splitlines()[-1])
+    summary.update(
+        process_wall_s=wall,
+        tree_cpu_s=usage.ru_utime + usage.ru_stime,
+        peak_tree_rss_mb=peak.get("tree_rss_b", 0) / 2**20,
+        peak_process_rss_mb=usage.ru_maxrss / 1024,  # KiB on Linux
+        video_frames=count_video_frames(root),
+    )
+    return summary
+
+
+def count_video_frames(root: Path) -> int:
+    """Frames in every video file of a dataset (from the MP4 headers)."""
+    import av
+
+    total = 0
+    for path in sorted((root / "videos").rglob("*.mp4")):
+        with av.open(str(path)) as container:
+            total += container.streams.video[0].frames
+    return total
+
+
+def kept_attempts(root: Path) -> tuple[object, list[int]]:
+    """The stored BuildConfig of a dataset and its kept attempt indices in episode order."""
+    import pandas as pd
+
+    from builder.config import BuildConfig
+    from builder.constants import ATTEMPTS_FILE, BUILD_CONFIG_FILE
+
+    cfg = BuildConfig.from_dict(json.loads((root / BUILD_CONFIG_FILE).read_text())["config"])
+    table = pd.read_parquet(root / ATTEMPTS_FILE)
+    kept = table[table["kept"]].sort_values("episode_index")
+    return cfg, [int(i) for i in kept["attempt_index"]]
+
+
+def attempt_setup(cfg, index: int):
+    """The :class:`builder.perturb.EpisodeSetup` of attempt ``index``, drawn as ``run_attempt`` draws it."""
+    from builder.config import SLIP_VELOCITY_RANGE_M_S, SLIP_WINDOW
+    from builder.perturb import draw_setup
+    from builder.tasks import get_task
+
+    p = cfg.perturbation
+    return draw_setup(
+        get_task(cfg.task),
+        cfg.seed,
+        index,
+        p.planar_jitter_m,
+        p.yaw_jitter_deg,
+        p.friction_range,
+        cfg.plan_from,
+        slip_window=SLIP_WINDOW[cfg.task] if p.slip else None,
+        slip_velocity_range_m_s=SLIP_VELOCITY_RANGE_M_S,
+    )
+
+
+# --- floor ------------------------------------------------------------------------------------------
+
+
+def encode_frames(frames: list[np.ndarray], encoder, path: Path) -> None:
+    """Encode ``frames`` to ``path`` straight through PyAV with ``encoder``'s codec settings.
+
+    Args:
+        frames: (H, W, 3) uint8 RGB frames.
+        encoder: lerobot's ``RGBEncoderConfig``, as :func:`builder.writer.encoder_config` makes it.
+        path: Output MP4 file.
+    """
+    import av
+
+    from builder.constants import FPS
+
+    height, width = frames[0].shape[:2]
+    with av.open(str(path), "w") as container:
+        # One encoder thread, as builder.writer.create_dataset sets it.
+        options = encoder.get_codec_options(1, as_strings=True)
+        stream = container.add_stream(encoder.vcodec, FPS, options=options)
+        stream.pix_fmt, stream.width, stream.height = encoder.pix_fmt, width, height
+        for i, frame in enumerate(frames):
+            video_frame = av.VideoFrame.from_ndarray(frame, format="rgb24")
+            video_frame.pts = i
+            container.mux(stream.encode(video_frame))
+        container.mux(stream.encode())
+
+
+def measure_floor(root: Path, n_physics: int, image_size: tuple[int, int], tmp: Path) -> dict:
+    """Physics, drawing and encoding alone, serially, on the first kept episodes of the build at ``root``.
+
+    Returns:
+        ``{"physics", "render", "encode"}``: ``(wall_s, cpu_s)`` per episode, and ``same_episodes``:
+        whether the replayed states equal the dataset's first episode.
+    """
+    import pandas as pd
+
+    from builder.attempts import _simulator
+    from builder.constants import STATE_KEY
+    from builder.render import top_camera
+    from builder.writer import encoder_config
+
+    cfg, kept = kept_attempts(root)
+    sim = _simulator(cfg.task)
+    sim.run(attempt_setup(cfg, kept[0]))  # warm-up: first-call allocations
+    records, times = [], {}
+    for i, index in enumerate(kept[:n_physics]):
+        setup = attempt_setup(cfg, index)
+        with _clock(times, i):
+            records.append(sim.run(setup))
+    physics = tuple(np.mean([times[i][k] for i in times]) for k in (0, 1))
+    first = pd.read_parquet(sorted((root / "data").rglob("*.parquet"))[0])
+    stored = np.stack(first.loc[first["episode_index"] == 0, STATE_KEY].to_numpy())
+    same = bool(np.array_equal(stored, records[0].state.astype(np.float32)))
+    result = {"physics": physics, "same_episodes": same}
+    with top_camera(sim.joint_model, *image_size) as draw:
+        draw(records[0].qpos[0])  # the builder creates its renderer once per shard, not per frame
+        with _clock(result, "render"):
+            frames = [draw(q) for q in records[0].qpos]
+    # Importing lerobot and probing the codecs (seconds) happen once per worker in a build, not per episode.
+    encoder = encoder_config(cfg.vcodec)
+    encode_frames(frames[:2], encoder, tmp / "warmup.mp4")
+    with _clock(result, "encode"):
+        encode_frames(frames, encoder, tmp / "floor.mp4")
+    return result
+
+
+# --- reference: ACT's record_sim_episodes.py --------------------------------------------------------
+
+
+def reference_episode(cfg, index: int, image_size: tuple[int, int], n_steps: int) -> dict:
+    """One episode the way ACT records it: both passes, three cameras at default quality at every step.
+
+    The loops are those of :class:`builder.rollout.Simulator` with ACT's observation (three renders)
+    after the reset and after every control step. With ``n_steps`` below the episode length, each
+    pass stops there and the times are scaled to the full 401 observations per pass.
+
+    Returns:
+        ``wall_s`` and ``cpu_s`` for the episode, ``steps`` simulated per pass, and, for a full
+        episode, ``same_physics``: whether its joint targets and states equal the builder's.
+    """
+    import mujoco
+
+    from builder.constants import EPISODE_STEPS
+    from builder.perturb import apply_friction, place_objects
+    from builder.rollout import SLIP_FRICTION, SUBSTEPS, Simulator, weld_consistent_mocap
+    from builder.tasks import get_task
+
+    sides = ("left", "right")
+    setup = attempt_setup(cfg, index)
+    sim = Simulator(get_task(cfg.task))  # freshly loaded scenes: default quality, shadows and 4x MSAA
+    height, width = image_size
+    for model in (sim.ee_model, sim.joint_model):
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+    renderers = {id(m): mujoco.Renderer(m, height, width) for m in (sim.ee_model, sim.joint_model)}
+    images: list[np.ndarray] = []
+
+    def observe(model, data) -> None:
+        renderer = renderers[id(model)]
+        for camera in CAMERAS:
+            renderer.update_scene(data, camera=camera)
+            images.append(renderer.render())
+
+    timing: dict = {}
+    try:
+        with _clock(timing, "episode"):
+            # End-effector pass (Simulator.end_effector_pass, observed).
+            model, robot = sim.ee_model, sim.ee_robot
+            apply_friction(model, sim.task, setup.object_friction)
+            data = mujoco.MjData(model)
+            robot.reset(data)
+            place_objects(model, data, sim.task, setup)
+            mujoco.mj_forward(model, data)
+            starts = {
+                s: weld_consistent_mocap(model, i, robot.gripper_pose(data, s)) for i, s in enumerate(sides)
+            }
+            for i, s in enumerate(sides):
+                data.mocap_pos[i], data.mocap_quat[i] = starts[s][:3], starts[s][3:]
+            trajectories = dict(zip(sides, sim.plan(setup, starts["left"], starts["right"]), strict=True))
+            targets = np.zeros((EPISODE_STEPS + 1, 14))
+            targets[0] = robot.joint_state(data)
+            targets[0, [6, 13]] = 0.0
+            observe(model, data)
+            for t in range(n_steps):
+                for i, s in enumerate(sides):
+                    data.mocap_pos[i], data.mocap_quat[i] = trajectories[s].xyz[t], trajectories[s].quat[t]
+                    robot.set_gripper(data, s, trajectories[s].gripper[t])
+                mujoco.mj_step(model, data, nstep=SUBSTEPS)
+                targets[t + 1] = robot.joint_state(data)
+                targets[t + 1, 6], targets[t + 1, 13] = (
+                    trajectories["left"].gripper[t],
+                    trajectories["right"].gripper[t],
+                )
+                observe(model, data)
+            images.clear()  # ACT keeps them for its HDF5; writing is not timed here
+            # Joint replay (Simulator.replay, observed).
+            model, robot = sim.joint_model, sim.joint_robot
+            apply_friction(model, sim.task, setup.object_friction)
+            data = mujoco.MjData(model)
+            robot.reset(data)
+            place_objects(model, data, sim.task, setup)
+            mujoco.mj_forward(model, data)
+            object_dof = model.joint(sim.task.object_joint).dofadr[0]
+            states = np.zeros((EPISODE_STEPS, 14))
+            observe(model, data)
+            for t in range(n_steps):
+                states[t] = robot.joint_state(data)
+                if t == setup.slip_step:
+                    apply_friction(model, sim.task, SLIP_FRICTION)
+                    data.qvel[object_dof : object_dof + 3] += setup.slip_velocity_m_s * np.asarray(
+                        sim.task.slip_direction
+                    )
+                for s, offset in (("left", 0), ("right", 7)):
+                    for act, value in zip(robot.arm_act[s], targets[t + 1, offset : offset + 6], strict=True):
+                        data.ctrl[act] = value
+                    robot.set_gripper(data, s, targets[t + 1, offset + 6])
+                mujoco.mj_step(model, data, nstep=SUBSTEPS)
+                observe(model, data)
+            images.clear()
+    finally:
+        for renderer in renderers.values():
+            renderer.close()
+    scale = (EPISODE_STEPS + 1) / (n_steps + 1)
+    result = {"wall_s": timing["episode"][0] * scale, "cpu_s": timing["episode"][1] * scale, "steps": n_steps}
+    if n_steps == EPISODE_STEPS:
+        builder_sim = Simulator(get_task(cfg.task))
+        builder_targets = builder_sim.end_effector_pass(setup)
+        record = builder_sim.replay(setup, builder_targets)
+        result["same_physics"] = bool(
+            np.array_equal(targets, builder_targets) and np.array_equal(states, record.state)
+        )
+    return result
+
+
+# --- report -----------------------------------------------------------------------------------------
+
+
+def _cores(workers: int) -> int:
+    available = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return min(workers or available, available)
+
+
+def summarize(builds: list[dict], floor: dict, reference: list[dict], cores: int) -> dict:
+    """Per-kept-episode figures and the two ratios, from the largest build (the most amortized)."""
+    ours = builds[-1]
+    n = ours["episodes"]
+    ours_wall = sum(ours["wall_s"].values()) / n
+    ours_cpu = ours["tree_cpu_s"] / n
+    floor_wall = sum(floor[k][0] for k in ("physics", "render", "encode"))
+    floor_cpu = sum(floor[k][1] for k in ("physics", "render", "encode"))
+    out = {
+        "ours_wall_s_per_episode": ours_wall,
+        "ours_cpu_s_per_episode": ours_cpu,
+        "floor_wall_s_per_episode": floor_wall / cores,
+        "floor_cpu_s_per_episode": floor_cpu,
+        "ours_over_floor_wall": ours_wall / (floor_wall / cores),
+        "ours_over_floor_cpu": ours_cpu / floor_cpu,
+    }
+    if reference:
+        ref_wall = float(np.mean([r["wall_s"] for r in reference]))
+        ref_cpu = float(np.mean([r["cpu_s"] for r in reference]))
+        out.update(
+            reference_wall_s_per_episode=ref_wall,
+            reference_cpu_s_per_episode=ref_cpu,
+            reference_over_ours_wall=ref_wall / ours_wall,
+            reference_over_ours_cpu=ref_cpu / ours_cpu,
+        )
+    return out
+
+
+def print_report(
+    args, builds: list[dict], floor: dict, reference: list[dict], ratios: dict, cores: int, load: tuple
+) -> None:
+    """Markdown tables of the run."""
+    from builder.constants import EPISODE_STEPS
+
+    print(
+        f"\n## Build benchmark: {args.task}, {args.image_size}, {cores} cores used, seed {args.seed}"
+        f"{' (--quick: a smoke check, not representative)' if args.quick else ''}\n"
+    )
+    print(f"Load average before / after: {load[0]:.2f} / {load[1]:.2f} on {os.cpu_count()} CPUs\n")
+    print(
+        "| ours: build of | attempts | wall s | wall s / kept ep | CPU s / kept ep | physics (all attempts) "
+        "| physics (kept) | render | encode+write | peak RSS tree MB | largest process MB | video frames |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for b in builds:
+        n, per, wall = b["episodes"], b["per_kept_episode_cpu_s"], sum(b["wall_s"].values())
+        print(
+            f"| {n} kept | {b['attempts']} | {wall:.1f} | {wall / n:.2f} | {b['tree_cpu_s'] / n:.2f} "
+            f"| {per['physics_all_attempts']:.2f} | {per['physics_kept_only']:.2f} "
+            f"| {per['render']:.2f} | {per['encode_and_write']:.2f} | {b['peak_tree_rss_mb']:.0f} "
+            f"| {b['peak_process_rss_mb']:.0f} | {b['video_frames']}/{n * EPISODE_STEPS} |"
+        )
+    print(
+        "\nPhysics, render and encode+write of ours are worker-seconds per kept episode (wall time inside "
+        "the workers); render overlaps with the encoder thread.\n"
+    )
+    print("| floor, per episode (serial) | wall s | CPU s |")
+    print("|---|---|---|")
+    for key, label in (
+        ("physics", "physics, both passes"),
+        ("render", "draw 400 top frames"),
+        ("encode", "encode 400 frames (PyAV)"),
+    ):
+        print(f"| {label} | {floor[key][0]:.2f} | {floor[key][1]:.2f} |")
+    print(
+        f"| total / {cores} cores | {ratios['floor_wall_s_per_episode']:.2f} | "
+        f"{ratios['floor_cpu_s_per_episode']:.2f} (not divided) |"
+    )
+    print(f"\nFloor replays the build's own episodes: {'yes' if floor['same_episodes'] else 'NO'}")
+    if reference:
+        steps = reference[0]["steps"]
+        note = "" if steps == 400 else f" (extrapolated from {steps} steps per pass)"
+        print(
+            f"\nReference (ACT pattern, 3 cameras, default quality, writing excluded), "
+            f"{len(reference)} episode(s){note}: {ratios['reference_wall_s_per_episode']:.1f} s wall, "
+            f"{ratios['reference_cpu_s_per_episode']:.1f} s CPU per episode"
+        )
+        if "same_physics" in reference[0]:
+            print(
+                f"Reference simulates the builder's physics exactly: "
+                f"{'yes' if all(r['same_physics'] for r in reference) else 'NO'}"
+            )
+    print("\n| ratio | wall | CPU | goal |")
+    print("|---|---|---|---|")
+    print(
+        f"| ours / floor | {ratios['ours_over_floor_wall']:.2f} | {ratios['ours_over_floor_cpu']:.2f} "
+        f"| <= {GOAL_OURS_OVER_FLOOR} |"
+    )
+    if reference:
+        print(
+            f"| reference / ours | {ratios['reference_over_ours_wall']:.1f} "
+            f"| {ratios['reference_over_ours_cpu']:.1f} | >= {GOAL_REFERENCE_OVER_OURS:.0f} |"
+        )
+    print(
+        f"\nRatios use the build of {builds[-1]['episodes']} kept episodes. Wall: ours is the build's wall "
+        f"time per kept episode on {cores} cores, the floor its serial time over {cores}, the reference "
+        "one process as ACT runs it. CPU: CPU seconds per episode of each, all processes and threads."
+    )
+    if len(builds) > 1:
+        growth = builds[-1]["peak_tree_rss_mb"] / builds[0]["peak_tree_rss_mb"]
+        print(
+            f"Peak memory, {builds[-1]['episodes']} vs {builds[0]['episodes']} kept episodes: x{growth:.2f}"
+        )
+
+
+def make_parser() -> argparse.ArgumentParser:
+    """The benchmark's options (also those of ``silentfail bench``)."""
+    parser = argparse.ArgumentParser(
+        prog="silentfail bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="smoke check: --sizes 1,2 --image-size 96x128 --workers 1 --ref-steps 20 --floor-episodes 1",
+    )
+    parser.add_argument("--task", default="transfer", choices=("transfer", "insertion"))
+    parser.add_argument(
+        "--sizes", default=None, help="kept episodes of each build, comma-separated (default 10,100)"
+    )
+    parser.add_argument("--image-size", default=None, help="HxW of the frames (default 480x640)")
+    parser.add_argument("--workers", type=int, default=None, help="build workers (default: one per CPU)")
+    parser.add_argument("--seed", type=int, default=42)
+    parser.add_argument(
+        "--floor-episodes", type=int, default=None, help="episodes for the physics floor (default 4)"
+    )
+    parser.add_argument("--ref-episodes", type=int, default=1, help="episodes for the reference (0: skip it)")
+    parser.add_argument(
+        "--ref-steps",
+        type=int,
+        default=None,
+        help="control steps per reference pass, times scaled to 400 (default 400)",
+    )
+    parser.add_argument("--keep", default=None, help="write the builds under this directory and keep them")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark, print its tables and, last, one JSON line of every number."""
+    args = make_parser().parse_args(argv)
+    # --quick: one worker runs the units inline, which spares a pool whose start-up (each worker
+    # imports lerobot) would dominate builds this small.
+    quick = {"sizes": "1,2", "image_size": "96x128", "ref_steps": 20, "floor_episodes": 1, "workers": 1}
+    full = {"sizes": "10,100", "image_size": "480x640", "ref_steps": 400, "floor_episodes": 4, "workers": 0}
+    for key, value in (quick if args.quick else full).items():
+        if getattr(args, key) is None:
+            setattr(args, key, value)
+    from builder.config import BuildConfig
+    from builder.constants import EPISODE_STEPS
+
+    sizes = sorted(int(s) for s in args.sizes.split(","))
+    # BuildConfig validates the frame size as a build would (and raises ValueError the same way).
+    image_size = BuildConfig(task=args.task, root=".", image_size=args.image_size).image_size
+    if not 1 <= args.ref_steps <= EPISODE_STEPS:
+        raise ValueError(f"ref_steps must be in [1, {EPISODE_STEPS}], got {args.ref_steps!r}")
+    if min(sizes) < 1 or args.floor_episodes < 1 or args.ref_episodes < 0:
+        raise ValueError("sizes and floor_episodes must be >= 1 and ref_episodes >= 0")
+    cores = _cores(args.workers)
+    load_before = os.getloadavg()[0]
+    with tempfile.TemporaryDirectory() as tmp:
+        base = Path(args.keep) if args.keep else Path(tmp)
+        base.mkdir(parents=True, exist_ok=True)
+        builds = []
+        for n in sizes:
+            print(f"building {n} kept episodes at {args.image_size} ...", file=sys.stderr, flush=True)
+            builds.append(
+                run_build(args.task, n, args.image_size, args.workers, args.seed, base / f"build_{n}")
+            )
+        largest = base / f"build_{sizes[-1]}"
+        print("measuring the floor ...", file=sys.stderr, flush=True)
+        floor = measure_floor(largest, min(args.floor_episodes, sizes[-1]), image_size, Path(tmp))
+        cfg, kept = kept_attempts(largest)
+        reference = []
+        for index in kept[: args.ref_episodes]:
+            print(f"reference episode (attempt {index}) ...", file=sys.stderr, flush=True)
+            reference.append(reference_episode(cfg, index, image_size, args.ref_steps))
+    ratios = summarize(builds, floor, reference, cores)
+    load = (load_before, os.getloadavg()[0])
+    print_report(args, builds, floor, reference, ratios, cores, load)
+    print(
+        json.dumps(
+            {
+                "args": vars(args),
+                "cores": cores,
+                "load_avg": load,
+                "builds": builds,
+                "floor": floor,
+                "reference": reference,
+                "ratios": ratios,
+            }
+        )
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -37,8 +37,13 @@ import threading
 import time
 from contextlib import contextmanager
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from builder.config import BuildConfig
+    from builder.perturb import EpisodeSetup
 
 CAMERAS = ("top", "angle", "front_close")  # the three cameras ACT's sim environments render
 GOAL_OURS_OVER_FLOOR = 1.2
@@ -147,7 +152,7 @@ def count_video_frames(root: Path) -> int:
     return total
 
 
-def kept_attempts(root: Path) -> tuple[object, list[int]]:
+def kept_attempts(root: Path) -> tuple[BuildConfig, list[int]]:
     """The stored BuildConfig of a dataset and its kept attempt indices in episode order."""
     import pandas as pd
 
@@ -160,7 +165,7 @@ def kept_attempts(root: Path) -> tuple[object, list[int]]:
     return cfg, [int(i) for i in kept["attempt_index"]]
 
 
-def attempt_setup(cfg, index: int):
+def attempt_setup(cfg: BuildConfig, index: int) -> EpisodeSetup:
     """The :class:`builder.perturb.EpisodeSetup` of attempt ``index``, drawn as ``run_attempt`` draws it."""
     from builder.config import SLIP_VELOCITY_RANGE_M_S, SLIP_WINDOW
     from builder.perturb import draw_setup
@@ -250,7 +255,7 @@ def measure_floor(root: Path, n_physics: int, image_size: tuple[int, int], tmp: 
 # --- reference: ACT's record_sim_episodes.py --------------------------------------------------------
 
 
-def reference_episode(cfg, index: int, image_size: tuple[int, int], n_steps: int) -> dict:
+def reference_episode(cfg: BuildConfig, index: int, image_size: tuple[int, int], n_steps: int) -> dict:
     """One episode the way ACT records it: both passes, three cameras at default quality at every step.
 
     The loops are those of :class:`builder.rollout.Simulator` with ACT's observation (three renders)

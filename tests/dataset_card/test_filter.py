@@ -115,7 +115,9 @@ def test_act_trains_on_filtered_dataset(source, tmp_path):
             repo_id="silentfail/tiny_clean",
         )
     )
-    train = shutil.which("lerobot-train") or str(Path(sys.executable).parent / "lerobot-train")
+    # The lerobot-train of the interpreter running the tests, not whichever is first on PATH.
+    sibling = Path(sys.executable).parent / "lerobot-train"
+    train = str(sibling) if sibling.exists() else shutil.which("lerobot-train")
     env = {
         **os.environ,
         "HF_HUB_OFFLINE": "1",

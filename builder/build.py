@@ -309,10 +309,12 @@ def build(cfg: BuildConfig, progress: bool = True) -> dict:
                     timings[key] += value
                 bar.update(len(block))
         t2 = time.perf_counter()
-        _merge(cfg, work, len(blocks), rows, kept)
-        t3 = time.perf_counter()
     finally:
+        # Before the merge, which needs no workers: each holds lerobot and a renderer (about 1.2 GB at
+        # 480x640), and the merge loads lerobot again in this process.
         backend.close()
+    _merge(cfg, work, len(blocks), rows, kept)
+    t3 = time.perf_counter()
     summary = summarize(rows, cfg.task)
     kept_physics = sum(r["physics_s"] for r in rows if r["robot_flag"])
     summary.update(

@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -115,15 +116,22 @@ def run_build(task: str, n_episodes: int, image_size: str, workers: int, seed: i
     ]
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
         start = time.perf_counter()
-        proc = subprocess.Popen(cmd, stdout=out, stderr=err)
+        # Its own process group, so an interrupted benchmark takes the build's workers down with it.
+        proc = subprocess.Popen(cmd, stdout=out, stderr=err, start_new_session=True)
         peak, stop = {}, threading.Event()
         sampler = threading.Thread(target=_sample_tree_rss, args=(proc.pid, peak, stop), daemon=True)
         sampler.start()
-        # wait4 gives the rusage of the CLI process and of every worker it reaped: CPU and max RSS.
-        _, status, usage = os.wait4(proc.pid, 0)
+        try:
+            # wait4 gives the rusage of the CLI process and of every worker it reaped: CPU and max RSS.
+            _, status, usage = os.wait4(proc.pid, 0)
+        except BaseException:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            raise
+        finally:
+            stop.set()
         wall = time.perf_counter() - start
         proc.returncode = os.waitstatus_to_exitcode(status)
-        stop.set()
         sampler.join()
         out.seek(0)
         err.seek(0)
@@ -507,6 +515,8 @@ def make_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark, print its tables and, last, one JSON line of every number."""
     args = make_parser().parse_args(argv)
+    # SIGTERM unwinds like Ctrl-C: the running build is killed and the temporary builds are removed.
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     # --quick: one worker runs the units inline, which spares a pool whose start-up (each worker
     # imports lerobot) would dominate builds this small.
     quick = {"sizes": "1,2", "image_size": "96x128", "ref_steps": 20, "floor_episodes": 1, "workers": 1}
@@ -532,8 +542,14 @@ def main(argv: list[str] | None = None) -> int:
         builds = []
         for n in sizes:
             print(f"building {n} kept episodes at {args.image_size} ...", file=sys.stderr, flush=True)
-            builds.append(
-                run_build(args.task, n, args.image_size, args.workers, args.seed, base / f"build_{n}")
+            b = run_build(args.task, n, args.image_size, args.workers, args.seed, base / f"build_{n}")
+            builds.append(b)
+            # Each build's figures as soon as it ends, so an interrupted run keeps them.
+            print(
+                f"  {n} kept: {sum(b['wall_s'].values()):.1f} s wall, {b['tree_cpu_s']:.1f} s CPU, "
+                f"peak tree RSS {b['peak_tree_rss_mb']:.0f} MB, per kept ep {b['per_kept_episode_cpu_s']}",
+                file=sys.stderr,
+                flush=True,
             )
         largest = base / f"build_{sizes[-1]}"
         print("measuring the floor ...", file=sys.stderr, flush=True)

@@ -46,6 +46,20 @@ def _is_episodes(episodes) -> bool:
     )
 
 
+# scikit-learn's default leaf size for its histogram gradient boosting.
+DEFAULT_MIN_SAMPLES_LEAF = 20
+
+
+def min_samples_leaf(n_train: int) -> int:
+    """The trees' minimum leaf size: scikit-learn's 20, or a tenth of a small training set.
+
+    With fewer than 40 training episodes a leaf size of 20 leaves no split to make and every tree is
+    a constant, so small studies (a few dozen episodes per seed) would all score exactly at chance.
+    From 200 training episodes on this is scikit-learn's default unchanged.
+    """
+    return max(2, min(DEFAULT_MIN_SAMPLES_LEAF, n_train // 10))
+
+
 class Detector(ClassifierMixin, BaseEstimator):
     """Base detector: features from :meth:`featurize`, then a class-balanced gradient-boosted classifier.
 
@@ -111,6 +125,7 @@ class Detector(ClassifierMixin, BaseEstimator):
             model = HistGradientBoostingClassifier(
                 class_weight="balanced",
                 max_iter=self.max_iter,
+                min_samples_leaf=min_samples_leaf(len(y_index)),
                 random_state=check_random_state(self.random_state),
             )
             with _one_thread():

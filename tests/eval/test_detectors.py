@@ -105,3 +105,18 @@ def test_load_detector(tmp_path):
         detectors.load_detector(f"{path}:Nope")
     with pytest.raises(ValueError, match="file.py:ClassName"):
         detectors.load_detector("mine:MeanSpeed")
+
+
+def test_small_training_sets_still_get_trees_that_split():
+    """With 28 training episodes the trees split (scikit-learn's leaf size of 20 would leave constants);
+    from 200 on the default leaf size is kept."""
+    import numpy as np
+
+    from eval.detectors import DEFAULT_MIN_SAMPLES_LEAF, ProprioDetector, min_samples_leaf
+
+    assert min_samples_leaf(28) == 2 and min_samples_leaf(350) == DEFAULT_MIN_SAMPLES_LEAF
+    rng = np.random.default_rng(0)
+    y = np.array([0, 1] * 14)
+    x = rng.normal(size=(28, 3)) + 3.0 * y[:, None]
+    scores = ProprioDetector().fit(x, y).predict_proba(x)[:, 1]
+    assert scores[y == 1].min() > scores[y == 0].max()

@@ -38,8 +38,8 @@ class AttemptOutcome:
 
 
 @functools.lru_cache(maxsize=2)
-def _simulator(task: str) -> Simulator:
-    # One compiled pair of scenes per worker process and task; compiling costs ~50 ms.
+def worker_simulator(task: str) -> Simulator:
+    """This process's compiled scenes of ``task``, built once and reused (compiling costs ~50 ms)."""
     return Simulator(get_task(task))
 
 
@@ -68,7 +68,7 @@ def run_attempt(spec: AttemptSpec, index: int, keep_record: bool = True) -> Atte
         slip_window=SLIP_WINDOW[spec.task] if p.slip else None,
         slip_velocity_range_m_s=SLIP_VELOCITY_RANGE_M_S,
     )
-    record = _simulator(spec.task).run(setup)
+    record = worker_simulator(spec.task).run(setup)
     fixture_final = record.fixture_pose[-1] if record.fixture_pose is not None else None
     flag = robot_flag(spec.task, record.state, record.action)
     mode = failure_mode(spec.task, record.object_pose[-1], record.grasp_site[-1], fixture_final)

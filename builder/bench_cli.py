@@ -44,8 +44,10 @@ def register(subparsers) -> None:
     # '+' as the only prefix character makes every argument after `bench` (--quick, -h, ...) a
     # positional, so the benchmark's own parser sees them all; its options are defined once, there.
     parser = subparsers.add_parser(
-        "bench", help="benchmark the builder against its floor and ACT's pipeline (-h for options)",
-        add_help=False, prefix_chars="+",
+        "bench",
+        help="benchmark the builder against its floor and ACT's pipeline (-h for options)",
+        add_help=False,
+        prefix_chars="+",
     )
     parser.add_argument("bench_args", nargs=argparse.REMAINDER)
     parser.set_defaults(func=_run_bench)

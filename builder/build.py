@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .attempts import AttemptSpec, run_attempt, summarize
+from .attempts import AttemptSpec, run_attempt, summarize, worker_simulator
 from .backends import make_backend
 from .config import BuildConfig, SimulateConfig
 from .constants import ATTEMPTS_FILE, BUILD_CONFIG_FILE, EPISODE_STEPS
@@ -152,9 +152,7 @@ def _shard_unit(cfg_dict: dict, shard: int, attempts: list[int], work: str) -> d
     tmp = final.with_name(final.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     task = get_task(cfg.task)
-    from .attempts import _simulator
-
-    model = _simulator(cfg.task).joint_model
+    model = worker_simulator(cfg.task).joint_model
     timings = {"render_s": 0.0, "write_s": 0.0}
     dataset = create_dataset(tmp, f"{cfg.repo_id}_shard{shard}", cfg.image_size, cfg.vcodec)
     with top_camera(model, *cfg.image_size) as draw:

@@ -230,13 +230,13 @@ def measure_floor(root: Path, n_physics: int, image_size: tuple[int, int], tmp: 
     """
     import pandas as pd
 
-    from builder.attempts import _simulator
+    from builder.attempts import worker_simulator
     from builder.constants import STATE_KEY
     from builder.render import top_camera
     from builder.writer import encoder_config
 
     cfg, kept = kept_attempts(root)
-    sim = _simulator(cfg.task)
+    sim = worker_simulator(cfg.task)
     sim.run(attempt_setup(cfg, kept[0]))  # warm-up: first-call allocations
     records, times = [], {}
     for i, index in enumerate(kept[:n_physics]):

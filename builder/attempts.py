@@ -14,7 +14,7 @@ import numpy as np
 
 from .config import SLIP_VELOCITY_RANGE_M_S, SLIP_WINDOW, PerturbationConfig
 from .labels import failure_mode, robot_flag
-from .perturb import draw_setup
+from .perturb import EpisodeSetup, draw_setup
 from .rollout import EpisodeRecord, Simulator
 from .tasks import get_task
 
@@ -27,6 +27,21 @@ class AttemptSpec:
     seed: int
     perturbation: PerturbationConfig
     plan_from: str
+
+    def setup(self, index: int) -> EpisodeSetup:
+        """Draw attempt ``index``'s layout and perturbations (see :func:`builder.perturb.draw_setup`)."""
+        p = self.perturbation
+        return draw_setup(
+            get_task(self.task),
+            self.seed,
+            index,
+            p.planar_jitter_m,
+            p.yaw_jitter_deg,
+            p.friction_range,
+            self.plan_from,
+            slip_window=SLIP_WINDOW[self.task] if p.slip else None,
+            slip_velocity_range_m_s=SLIP_VELOCITY_RANGE_M_S,
+        )
 
 
 @dataclass
@@ -55,19 +70,7 @@ def run_attempt(spec: AttemptSpec, index: int, keep_record: bool = True) -> Atte
         The outcome; ``row`` holds the setup, the labels and the final privileged poses.
     """
     start = time.perf_counter()
-    task = get_task(spec.task)
-    p = spec.perturbation
-    setup = draw_setup(
-        task,
-        spec.seed,
-        index,
-        p.planar_jitter_m,
-        p.yaw_jitter_deg,
-        p.friction_range,
-        spec.plan_from,
-        slip_window=SLIP_WINDOW[spec.task] if p.slip else None,
-        slip_velocity_range_m_s=SLIP_VELOCITY_RANGE_M_S,
-    )
+    setup = spec.setup(index)
     record = worker_simulator(spec.task).run(setup)
     fixture_final = record.fixture_pose[-1] if record.fixture_pose is not None else None
     flag = robot_flag(spec.task, record.state, record.action)

@@ -175,22 +175,9 @@ def kept_attempts(root: Path) -> tuple[BuildConfig, list[int]]:
 
 def attempt_setup(cfg: BuildConfig, index: int) -> EpisodeSetup:
     """The :class:`builder.perturb.EpisodeSetup` of attempt ``index``, drawn as ``run_attempt`` draws it."""
-    from builder.config import SLIP_VELOCITY_RANGE_M_S, SLIP_WINDOW
-    from builder.perturb import draw_setup
-    from builder.tasks import get_task
+    from builder.attempts import AttemptSpec
 
-    p = cfg.perturbation
-    return draw_setup(
-        get_task(cfg.task),
-        cfg.seed,
-        index,
-        p.planar_jitter_m,
-        p.yaw_jitter_deg,
-        p.friction_range,
-        cfg.plan_from,
-        slip_window=SLIP_WINDOW[cfg.task] if p.slip else None,
-        slip_velocity_range_m_s=SLIP_VELOCITY_RANGE_M_S,
-    )
+    return AttemptSpec(cfg.task, cfg.seed, cfg.perturbation, cfg.plan_from).setup(index)
 
 
 # --- floor ------------------------------------------------------------------------------------------

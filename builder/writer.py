@@ -8,6 +8,7 @@ they go to the attempts table beside the data.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 from collections.abc import Iterable
@@ -37,12 +38,8 @@ logger = logging.getLogger(__name__)
 # libx264's default quality, and the vision features (colour thresholds) are unaffected by it.
 VIDEO_GOP = 2
 H264_CRF = 23
-# Frames lerobot's streaming encoder may queue per episode. When its queue is full for 0.1 s it DROPS
-# the frame (with only a log warning), and the video comes out shorter than the episode's rows: seen
-# on the loaded 2-core dev machine with its default of 30 (396 of 400 frames). A queue that holds a
-# whole episode never blocks, so no frame is dropped; frames are fed as they are drawn, so it is
-# normally near empty.
-ENCODER_QUEUE_FRAMES = EPISODE_STEPS + 1
+# One codec thread per episode video: a build runs one worker per core, so more threads only contend.
+ENCODER_THREADS = 1
 
 
 def dataset_features(image_size: tuple[int, int]) -> dict:
@@ -73,19 +70,42 @@ def encoder_config(vcodec: str):
     return RGBEncoderConfig(vcodec=vcodec, g=VIDEO_GOP, crf=H264_CRF, preset="veryfast")
 
 
-def create_dataset(root: Path, repo_id: str, image_size: tuple[int, int], vcodec: str):
-    """Start a new LeRobot dataset at ``root`` (which must not exist) with streaming video encoding.
+@functools.cache
+def _dataset_class():
+    """``LeRobotDataset`` whose streaming encoder is :class:`builder.video.EpisodeVideoEncoder`.
 
-    Streaming encoding feeds frames straight into the encoder instead of writing a PNG per frame
-    first, which cuts lerobot's writing cost per frame by about 40 %. Its queue holds a whole
-    episode (see ``ENCODER_QUEUE_FRAMES``).
+    ``LeRobotDataset.create`` builds its streaming encoder through the ``_build_streaming_encoder``
+    factory; overriding that factory is the one place to give lerobot's writer another encoder (a
+    writer swapped in afterwards does not work: the replaced one finalizes the metadata when it is
+    collected). Built on first use, so importing this module does not import lerobot.
     """
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
+    from .video import EpisodeVideoEncoder
+
+    class SilentfailDataset(LeRobotDataset):
+        @staticmethod
+        def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, encoder_queue_maxsize, encoder_threads):
+            return EpisodeVideoEncoder(fps, rgb_encoder, EPISODE_STEPS, threads=encoder_threads)
+
+    return SilentfailDataset
+
+
+def create_dataset(root: Path, repo_id: str, image_size: tuple[int, int], vcodec: str):
+    """Start a new LeRobot dataset at ``root`` (which must not exist) that encodes video as it goes.
+
+    Frames stream into :class:`builder.video.EpisodeVideoEncoder` while the episode is drawn, instead
+    of being written as a PNG per frame and encoded at ``save_episode``; it replaces lerobot's own
+    streaming encoder (see ``builder/video.py`` for why).
+    """
+    import av.logging
     import datasets
 
     datasets.disable_progress_bars()  # one bar per saved episode otherwise
-    return LeRobotDataset.create(
+    # lerobot's video helpers hand FFmpeg's log back to its own printer, which prints x264's
+    # per-video summary at INFO on every episode; warnings and errors still show.
+    av.logging.set_libav_level(av.logging.WARNING)
+    return _dataset_class().create(
         repo_id=repo_id,
         fps=FPS,
         features=dataset_features(image_size),
@@ -94,8 +114,7 @@ def create_dataset(root: Path, repo_id: str, image_size: tuple[int, int], vcodec
         use_videos=True,
         rgb_encoder=encoder_config(vcodec),
         streaming_encoding=True,
-        encoder_threads=1,
-        encoder_queue_maxsize=ENCODER_QUEUE_FRAMES,
+        encoder_threads=ENCODER_THREADS,
     )
 
 

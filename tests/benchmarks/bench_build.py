@@ -184,27 +184,24 @@ def attempt_setup(cfg: BuildConfig, index: int) -> EpisodeSetup:
 
 
 def encode_frames(frames: list[np.ndarray], encoder, path: Path) -> None:
-    """Encode ``frames`` to ``path`` straight through PyAV with ``encoder``'s codec settings.
+    """Encode ``frames`` to ``path`` with the builder's PyAV calls and codec settings, nothing else.
+
+    This is the builder's video encoder without its thread, queue and image statistics.
 
     Args:
         frames: (H, W, 3) uint8 RGB frames.
         encoder: lerobot's ``RGBEncoderConfig``, as :func:`builder.writer.encoder_config` makes it.
         path: Output MP4 file.
     """
-    import av
-
     from builder.constants import FPS
+    from builder.video import encode_frame, open_stream
+    from builder.writer import ENCODER_THREADS
 
     height, width = frames[0].shape[:2]
-    with av.open(str(path), "w") as container:
-        # One encoder thread, as builder.writer.create_dataset sets it.
-        options = encoder.get_codec_options(1, as_strings=True)
-        stream = container.add_stream(encoder.vcodec, FPS, options=options)
-        stream.pix_fmt, stream.width, stream.height = encoder.pix_fmt, width, height
+    container, stream = open_stream(path, encoder, FPS, height, width, ENCODER_THREADS)
+    with container:
         for i, frame in enumerate(frames):
-            video_frame = av.VideoFrame.from_ndarray(frame, format="rgb24")
-            video_frame.pts = i
-            container.mux(stream.encode(video_frame))
+            encode_frame(container, stream, frame, i)
         container.mux(stream.encode())
 
 

@@ -57,6 +57,20 @@ def test_tiny_build_reads_back_through_datasets(tiny_dataset, task):
         assert not column.startswith(("object", "final_", "nominal")), column  # no privileged columns
 
 
+def test_image_stats_come_from_lerobots_frame_sample(tiny_dataset):
+    """Each episode's image statistics cover lerobot's 100-frame sample (builder.video), in [0, 1]."""
+    from lerobot.datasets.compute_stats import sample_indices
+
+    root = tiny_dataset("transfer")
+    episodes = pd.concat(pd.read_parquet(f) for f in sorted((root / "meta" / "episodes").rglob("*.parquet")))
+    per_frame = 48 * 64  # below lerobot's downsampling threshold
+    expected = len(sample_indices(EPISODE_STEPS)) * per_frame
+    assert expected < EPISODE_STEPS * per_frame
+    assert [int(c[0]) for c in episodes["stats/observation.images.top/count"]] == [expected] * 3
+    stats = json.loads((root / "meta" / "stats.json").read_text())["observation.images.top"]
+    assert min(v[0][0] for v in stats["mean"]) > 0.0 and max(v[0][0] for v in stats["max"]) <= 1.0
+
+
 @pytest.mark.parametrize("task", TASKS)
 def test_attempts_table_accounts_for_every_attempt(tiny_dataset, task):
     """The attempts table lists every attempt, kept or not, with its labels and privileged pose."""

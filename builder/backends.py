@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import multiprocessing
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 
 
 def _call(job):
@@ -29,10 +30,17 @@ class LocalBackend:
             return (fn(*args) for args in arg_tuples)
         return self._pool.imap(_call, [(fn, args) for args in arg_tuples])
 
-    def close(self) -> None:
-        """Stop the workers."""
+    def close(self, abort: bool = False) -> None:
+        """Let the workers exit once their units are done, or kill them at once if ``abort``.
+
+        Workers that exit on their own release what they hold (a worker killed in lerobot's merge
+        leaves a semaphore behind), so ``terminate`` is kept for a build that is failing.
+        """
         if self._pool is not None:
-            self._pool.terminate()
+            if abort:
+                self._pool.terminate()
+            else:
+                self._pool.close()
             self._pool.join()
 
 
@@ -77,8 +85,8 @@ class RayBackend:
         refs = [remote.remote(*args) for args in arg_tuples]
         return (self._ray.get(ref) for ref in refs)
 
-    def close(self) -> None:
-        """Disconnect from Ray if this backend connected.
+    def close(self, abort: bool = False) -> None:
+        """Disconnect from Ray if this backend connected (``abort`` changes nothing here).
 
         A cluster at ``address`` keeps running; a local one started here stops with it. A Ray session
         the caller initialized is left alone.
@@ -92,3 +100,15 @@ def make_backend(kind: str, workers: int, address: str = ""):
     if kind == "ray":
         return RayBackend(address)
     return LocalBackend(workers)
+
+
+@contextmanager
+def running(kind: str, workers: int, address: str = "") -> Iterator:
+    """``make_backend(...)`` for a ``with`` block: closed at its end, aborted if it raises."""
+    backend = make_backend(kind, workers, address)
+    try:
+        yield backend
+    except BaseException:
+        backend.close(abort=True)
+        raise
+    backend.close()

@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from .attempts import AttemptSpec, run_attempt, summarize, worker_simulator
-from .backends import make_backend
+from .backends import running
 from .config import BuildConfig, SimulateConfig
 from .constants import ATTEMPTS_FILE, BUILD_CONFIG_FILE, EPISODE_STEPS
 from .labels import label_thresholds
@@ -49,15 +49,12 @@ def simulate(cfg: SimulateConfig, progress: bool = True) -> dict:
     blocks = [
         list(range(i, min(i + BLOCK_SIZE, cfg.n_attempts))) for i in range(0, cfg.n_attempts, BLOCK_SIZE)
     ]
-    backend = make_backend("local", cfg.workers)
     rows = []
-    try:
-        with _bar(progress, cfg.n_attempts, f"simulate {cfg.task}") as bar:
-            for block_rows in backend.map(_physics_rows, [(spec, b) for b in blocks]):
-                rows.extend(block_rows)
-                bar.update(len(block_rows))
-    finally:
-        backend.close()
+    bar = _bar(progress, cfg.n_attempts, f"simulate {cfg.task}")
+    with running("local", cfg.workers) as backend, bar:
+        for block_rows in backend.map(_physics_rows, [(spec, b) for b in blocks]):
+            rows.extend(block_rows)
+            bar.update(len(block_rows))
     return summarize(rows, cfg.task)
 
 
@@ -243,25 +240,35 @@ def _claim_root(cfg: BuildConfig) -> None:
     (meta / Path(BUILD_CONFIG_FILE).name).write_text(json.dumps(payload, indent=2, sort_keys=True))
 
 
-def _merge(cfg: BuildConfig, work: Path, n_shards: int, rows: list[dict], kept: list[int]) -> None:
+def _merge_unit(cfg_dict: dict, work: str, n_shards: int, rows: list[dict], kept: list[int]) -> None:
+    """Merge the shards into ``.work/merged`` with the split and the attempts table (idempotent).
+
+    It runs on the backend, in a worker that has already loaded lerobot for its shards, so the
+    main process never loads lerobot (about 5 CPU s and 0.7 GB) and the merge needs no pool of its own.
+    """
     import pandas as pd
 
     from .writer import merge_shards, split_ranges, write_splits
 
+    cfg, work = BuildConfig.from_dict(cfg_dict), Path(work)
+    if (work / _MERGED_MARKER).exists():
+        return
     merged = work / "merged"
-    if not (work / _MERGED_MARKER).exists():
-        shutil.rmtree(merged, ignore_errors=True)
-        shards = [work / "shards" / f"shard_{j:04d}" for j in range(n_shards)]
-        merge_shards(shards, merged, cfg.repo_id)
-        write_splits(merged, split_ranges(cfg.n_episodes, cfg.n_test))
-        table = pd.DataFrame(rows)
-        episode_of = {a: e for e, a in enumerate(kept)}
-        table.insert(1, "kept", table["attempt_index"].isin(episode_of))
-        table.insert(2, "episode_index", table["attempt_index"].map(episode_of).fillna(-1).astype(int))
-        table.to_parquet(merged / ATTEMPTS_FILE, index=False)
-        (work / _MERGED_MARKER).write_text("ok")
-    root = Path(cfg.root)
-    # Move the merged dataset into ROOT entry by entry; a rerun after a kill redoes what is missing.
+    shutil.rmtree(merged, ignore_errors=True)
+    shards = [work / "shards" / f"shard_{j:04d}" for j in range(n_shards)]
+    merge_shards(shards, merged, cfg.repo_id)
+    write_splits(merged, split_ranges(cfg.n_episodes, cfg.n_test))
+    table = pd.DataFrame(rows)
+    episode_of = {a: e for e, a in enumerate(kept)}
+    table.insert(1, "kept", table["attempt_index"].isin(episode_of))
+    table.insert(2, "episode_index", table["attempt_index"].map(episode_of).fillna(-1).astype(int))
+    table.to_parquet(merged / ATTEMPTS_FILE, index=False)
+    (work / _MERGED_MARKER).write_text("ok")
+
+
+def _publish(root: Path, work: Path) -> None:
+    """Move the merged dataset into ``root`` entry by entry; a rerun after a kill redoes what is missing."""
+    merged = work / "merged"
     for entry in sorted(merged.rglob("*")):
         if entry.is_file():
             target = root / entry.relative_to(merged)
@@ -291,8 +298,7 @@ def build(cfg: BuildConfig, progress: bool = True) -> dict:
         raise PermissionError(f"cannot write root {root}: {err.strerror or err}") from err
     work = root / WORK_DIR
     spec = AttemptSpec(cfg.task, cfg.seed, cfg.perturbation, cfg.plan_from)
-    backend = make_backend(cfg.backend, cfg.workers, cfg.ray_address)
-    try:
+    with running(cfg.backend, cfg.workers, cfg.ray_address) as backend:
         t0 = time.perf_counter()
         rows = _run_physics(cfg, spec, work, backend, progress)
         t1 = time.perf_counter()
@@ -307,11 +313,8 @@ def build(cfg: BuildConfig, progress: bool = True) -> dict:
                     timings[key] += value
                 bar.update(len(block))
         t2 = time.perf_counter()
-    finally:
-        # Before the merge, which needs no workers: each holds lerobot and a renderer (about 1.2 GB at
-        # 480x640), and the merge loads lerobot again in this process.
-        backend.close()
-    _merge(cfg, work, len(blocks), rows, kept)
+        list(backend.map(_merge_unit, [(cfg.to_dict(), str(work), len(blocks), rows, kept)]))
+    _publish(root, work)
     t3 = time.perf_counter()
     summary = summarize(rows, cfg.task)
     kept_physics = sum(r["physics_s"] for r in rows if r["robot_flag"])

@@ -7,13 +7,12 @@ encoder (the writer's documented ``streaming_encoder`` argument): the writer cal
 lerobot then files the MP4 and the statistics as it does for its own encoder, so the dataset on
 disk is the same LeRobot v3.0 dataset.
 
-It does the same job as lerobot's ``StreamingVideoEncoder`` for less CPU (measured in
-``tests/benchmarks/RESULTS.md``; at 480x640 about 1 CPU s of the 2.3 s lerobot's encoder spends on an
-episode's 400 frames), and never loses a frame:
+It does the same job as lerobot's ``StreamingVideoEncoder`` for about 0.57 of its CPU, within a few
+percent of the bare PyAV encode (``python tests/benchmarks/bench_encoder.py``: 400 frames at 480x640,
+lerobot 2.77 CPU s, ours 1.55, PyAV alone 1.51), and never loses a frame:
 
-* image statistics come from a sample of the frames, chosen by lerobot's own ``sample_indices`` (100
-  of 400), which is how lerobot's non-streaming writer computes them; lerobot's streaming encoder
-  runs them on every frame;
+* image statistics of every frame are counted exactly in 256-bin histograms
+  (:mod:`builder.image_stats`), not estimated with ``RunningQuantileStats``;
 * frames go to PyAV as arrays (``VideoFrame.from_ndarray``), without the copy and the PIL round
   trip of lerobot's encoder;
 * a full queue makes the producer wait instead of dropping the frame (lerobot's encoder drops a
@@ -31,6 +30,8 @@ from fractions import Fraction
 from pathlib import Path
 
 import numpy as np
+
+from .image_stats import channel_histograms, histogram_statistics
 
 # Frames queued per camera before feed_frame waits: enough to ride out a slow encode, while a
 # worker holds at most this many frames (0.9 MB each at 480x640), not a whole episode.
@@ -65,21 +66,6 @@ def encode_frame(container, stream, frame: np.ndarray, index: int) -> None:
     container.mux(stream.encode(video_frame))
 
 
-def sampled_frames(n_frames: int) -> frozenset[int]:
-    """The frame indices whose pixels enter an episode's image statistics (lerobot's own sample)."""
-    from lerobot.datasets.compute_stats import sample_indices
-
-    return frozenset(sample_indices(n_frames))
-
-
-def _stats_pixels(frame: np.ndarray) -> np.ndarray:
-    """(N, 3) pixels of ``frame``, downsampled the way lerobot downsamples frames for statistics."""
-    from lerobot.datasets.compute_stats import auto_downsample_height_width
-
-    small = auto_downsample_height_width(frame.transpose(2, 0, 1))
-    return small.transpose(1, 2, 0).reshape(-1, small.shape[0])
-
-
 @dataclass
 class _Camera:
     """One camera's encoder thread for one episode, and what it reports back."""
@@ -99,16 +85,13 @@ class EpisodeVideoEncoder:
     Args:
         fps: Frames per second of the videos.
         encoder: lerobot's ``RGBEncoderConfig`` (codec, pixel format, GOP, CRF, preset).
-        frames_per_episode: The episode length the statistics sample is drawn for; frames of a
-            longer episode past it are encoded but not sampled.
         threads: Codec threads per camera.
     """
 
-    def __init__(self, fps: int, encoder, frames_per_episode: int, threads: int = 1):
+    def __init__(self, fps: int, encoder, threads: int = 1):
         self.fps = fps
         self.encoder = encoder
         self.threads = threads
-        self.sample = sampled_frames(frames_per_episode)
         self._cameras: dict[str, _Camera] = {}
 
     # --- the interface lerobot's DatasetWriter calls ---------------------------------------------
@@ -178,10 +161,7 @@ class EpisodeVideoEncoder:
                 continue
 
     def _encode(self, camera: _Camera) -> None:
-        from lerobot.datasets.compute_stats import RunningQuantileStats
-
-        stats = RunningQuantileStats()
-        n_sampled = 0
+        histograms = np.zeros((3, 256), dtype=np.int64)
         container = stream = None
         try:
             while not camera.cancelled.is_set():
@@ -202,14 +182,11 @@ class EpisodeVideoEncoder:
                         f"the video is {height}x{width}"
                     )
                 encode_frame(container, stream, frame, camera.count)
-                if camera.count in self.sample:
-                    stats.update(_stats_pixels(frame))
-                    n_sampled += 1
+                histograms += channel_histograms(frame)
                 camera.count += 1
             if container is not None and not camera.cancelled.is_set():
                 container.mux(stream.encode())  # flush the codec's delayed frames
-                # A sampled frame adds thousands of pixel vectors, enough for RunningQuantileStats.
-                camera.stats = stats.get_statistics() if n_sampled else None
+                camera.stats = histogram_statistics(histograms)
         except BaseException as error:  # re-raised in the producer by _put / finish_episode
             camera.error = error
         finally:

@@ -19,7 +19,6 @@ import numpy as np
 from .constants import (
     ACTION_KEY,
     EFFORT_KEY,
-    EPISODE_STEPS,
     FPS,
     GT_SUCCESS_KEY,
     IMAGE_KEY,
@@ -86,7 +85,7 @@ def _dataset_class():
     class SilentfailDataset(LeRobotDataset):
         @staticmethod
         def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, encoder_queue_maxsize, encoder_threads):
-            return EpisodeVideoEncoder(fps, rgb_encoder, EPISODE_STEPS, threads=encoder_threads)
+            return EpisodeVideoEncoder(fps, rgb_encoder, threads=encoder_threads)
 
     return SilentfailDataset
 

@@ -57,18 +57,17 @@ def test_tiny_build_reads_back_through_datasets(tiny_dataset, task):
         assert not column.startswith(("object", "final_", "nominal")), column  # no privileged columns
 
 
-def test_image_stats_come_from_lerobots_frame_sample(tiny_dataset):
-    """Each episode's image statistics cover lerobot's 100-frame sample (builder.video), in [0, 1]."""
-    from lerobot.datasets.compute_stats import sample_indices
-
+def test_image_stats_count_every_frame(tiny_dataset):
+    """Each episode's image statistics (builder.image_stats) count all 400 frames, on lerobot's 0-1 scale."""
     root = tiny_dataset("transfer")
     episodes = pd.concat(pd.read_parquet(f) for f in sorted((root / "meta" / "episodes").rglob("*.parquet")))
     per_frame = 48 * 64  # below lerobot's downsampling threshold
-    expected = len(sample_indices(EPISODE_STEPS)) * per_frame
-    assert expected < EPISODE_STEPS * per_frame
-    assert [int(c[0]) for c in episodes["stats/observation.images.top/count"]] == [expected] * 3
+    assert [int(c[0]) for c in episodes["stats/observation.images.top/count"]] == [
+        EPISODE_STEPS * per_frame
+    ] * 3
     stats = json.loads((root / "meta" / "stats.json").read_text())["observation.images.top"]
-    assert min(v[0][0] for v in stats["mean"]) > 0.0 and max(v[0][0] for v in stats["max"]) <= 1.0
+    means, maxima = [v[0][0] for v in stats["mean"]], [v[0][0] for v in stats["max"]]
+    assert min(means) > 0.0 and max(maxima) <= 1.0 and all(m < x for m, x in zip(means, maxima, strict=True))
 
 
 @pytest.mark.parametrize("task", TASKS)

@@ -1,4 +1,4 @@
-"""EpisodeVideoEncoder on real frames: all frames encoded, lerobot stats on its own sample, clear failures."""
+"""EpisodeVideoEncoder on real frames: every frame encoded, exact stats, failures raised, files cleaned."""
 
 import av
 import numpy as np
@@ -7,10 +7,10 @@ import pytest
 from builder.constants import FPS, IMAGE_KEY
 from builder.render import top_camera
 from builder.scenes import load_scene
-from builder.video import QUEUE_FRAMES, EpisodeVideoEncoder, sampled_frames
+from builder.video import QUEUE_FRAMES, EpisodeVideoEncoder
 from builder.writer import encoder_config
 
-# More than the queue holds, so the producer has to wait, and more than lerobot's 100-frame stats sample.
+# More than the queue holds, so the producer has to wait.
 N_FRAMES = 5 * QUEUE_FRAMES
 
 
@@ -24,8 +24,8 @@ def frames():
         return [draw(q) for q in qpos]
 
 
-def _encode(tmp_path, frames, frames_per_episode=N_FRAMES):
-    encoder = EpisodeVideoEncoder(FPS, encoder_config("h264"), frames_per_episode)
+def _encode(tmp_path, frames):
+    encoder = EpisodeVideoEncoder(FPS, encoder_config("h264"))
     encoder.start_episode([IMAGE_KEY], tmp_path)
     for frame in frames:
         encoder.feed_frame(IMAGE_KEY, frame)
@@ -49,22 +49,22 @@ def test_every_frame_is_encoded_in_order(tmp_path, frames):
     assert np.abs(decoded[-1].astype(int) - frames[0].astype(int)).mean() > max(errors)
 
 
-def test_statistics_are_lerobots_on_its_own_frame_sample(tmp_path, frames):
-    """Stats keys are lerobot's; min/max/mean are those of lerobot's sample of downsampled frames."""
-    from lerobot.datasets.compute_stats import auto_downsample_height_width, sample_indices
+def test_statistics_are_exact_over_every_frame(tmp_path, frames):
+    """lerobot's stats keys, exact over every frame's pixels after lerobot's downsampling."""
+    from lerobot.datasets.compute_stats import auto_downsample_height_width
 
     _, stats = _encode(tmp_path, frames)
     assert set(stats) == {"min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99"}
-    sample = sample_indices(N_FRAMES)
-    assert sampled_frames(N_FRAMES) == frozenset(sample) and len(sample) < N_FRAMES
     pixels = np.concatenate(
-        [auto_downsample_height_width(frames[i].transpose(2, 0, 1)).reshape(3, -1).T for i in sample]
+        [auto_downsample_height_width(f.transpose(2, 0, 1)).reshape(3, -1).T for f in frames]
     )
-    assert pixels.shape[0] < len(sample) * 240 * 320  # downsampled, as lerobot does
+    assert pixels.shape[0] < N_FRAMES * 240 * 320  # downsampled, as lerobot does
     assert int(stats["count"][0]) == pixels.shape[0]
-    np.testing.assert_allclose(stats["mean"], pixels.mean(axis=0), rtol=1e-5)
+    np.testing.assert_allclose(stats["mean"], pixels.mean(axis=0), rtol=1e-9)
+    np.testing.assert_allclose(stats["std"], pixels.std(axis=0), rtol=1e-9)
     np.testing.assert_array_equal(stats["min"], pixels.min(axis=0))
     np.testing.assert_array_equal(stats["max"], pixels.max(axis=0))
+    np.testing.assert_array_equal(stats["q50"], np.quantile(pixels, 0.5, axis=0, method="inverted_cdf"))
 
 
 def test_an_encoder_failure_is_raised_in_the_producer(tmp_path, frames):
@@ -72,7 +72,7 @@ def test_an_encoder_failure_is_raised_in_the_producer(tmp_path, frames):
 
     (PyAV itself would rescale it silently.)
     """
-    encoder = EpisodeVideoEncoder(FPS, encoder_config("h264"), N_FRAMES)
+    encoder = EpisodeVideoEncoder(FPS, encoder_config("h264"))
     encoder.start_episode([IMAGE_KEY], tmp_path)
     encoder.feed_frame(IMAGE_KEY, frames[0])
     encoder.feed_frame(IMAGE_KEY, frames[0][:100])
@@ -84,7 +84,7 @@ def test_an_encoder_failure_is_raised_in_the_producer(tmp_path, frames):
 
 
 def test_cancel_removes_the_episode_files(tmp_path, frames):
-    encoder = EpisodeVideoEncoder(FPS, encoder_config("h264"), N_FRAMES)
+    encoder = EpisodeVideoEncoder(FPS, encoder_config("h264"))
     encoder.start_episode([IMAGE_KEY], tmp_path)
     for frame in frames[:5]:
         encoder.feed_frame(IMAGE_KEY, frame)

@@ -1,0 +1,138 @@
+"""Benchmark: the builder's episode video encoder against lerobot's streaming encoder and bare PyAV.
+
+Usage::
+
+    python tests/benchmarks/bench_encoder.py                  # 400 real 480x640 frames, best of 3
+    python tests/benchmarks/bench_encoder.py --size 240x320 --repeats 5
+
+All three encode the same top-camera frames of a moving arm, drawn once beforehand, with the builder's
+codec settings (``builder.writer.encoder_config``) and one codec thread, in this process:
+
+* **pyav**: ``builder.video.open_stream`` + ``encode_frame`` in a loop, nothing else (the floor);
+* **ours**: ``builder.video.EpisodeVideoEncoder`` as lerobot's writer drives it (a thread, a queue,
+  exact image statistics);
+* **lerobot**: lerobot's ``StreamingVideoEncoder`` with a queue that holds the episode (its default
+  drops frames), as lerobot's writer drives it.
+
+It prints CPU seconds (user + system, all threads) per episode, best of ``--repeats``, and the ratios
+ours / pyav and lerobot / ours. The last line is a JSON object of every number.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def _cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+
+
+def draw_frames(n: int, height: int, width: int) -> list[np.ndarray]:
+    """``n`` top-camera frames of the transfer scene with the left arm swinging."""
+    from builder.render import top_camera
+    from builder.scenes import load_scene
+
+    model = load_scene("transfer", "joint")
+    qpos = np.repeat(model.qpos0[None], n, axis=0)
+    qpos[:, 0] += np.linspace(0.0, 0.8, n)
+    qpos[:, 1] += np.linspace(0.0, -0.4, n)
+    with top_camera(model, height, width) as draw:
+        return [draw(q) for q in qpos]
+
+
+def encode_pyav(frames, encoder, directory: Path) -> None:
+    from builder.constants import FPS
+    from builder.video import encode_frame, open_stream
+
+    container, stream = open_stream(directory / "pyav.mp4", encoder, FPS, *frames[0].shape[:2], threads=1)
+    with container:
+        for i, frame in enumerate(frames):
+            encode_frame(container, stream, frame, i)
+        container.mux(stream.encode())
+
+
+def _drive(streaming_encoder, frames, directory: Path) -> dict:
+    """Feed ``frames`` the way lerobot's DatasetWriter does; return the camera's statistics."""
+    from builder.constants import IMAGE_KEY
+
+    streaming_encoder.start_episode(video_keys=[IMAGE_KEY], temp_dir=directory, depth_video_keys=[])
+    for frame in frames:
+        streaming_encoder.feed_frame(IMAGE_KEY, frame)
+    ((_, stats),) = streaming_encoder.finish_episode().values()
+    streaming_encoder.close()
+    return stats
+
+
+def encode_ours(frames, encoder, directory: Path) -> dict:
+    from builder.constants import FPS
+    from builder.video import EpisodeVideoEncoder
+
+    return _drive(EpisodeVideoEncoder(FPS, encoder, threads=1), frames, directory)
+
+
+def encode_lerobot(frames, encoder, directory: Path) -> dict:
+    from lerobot.datasets.video_utils import StreamingVideoEncoder
+
+    from builder.constants import FPS
+
+    streaming = StreamingVideoEncoder(FPS, encoder, queue_maxsize=len(frames) + 1, encoder_threads=1)
+    return _drive(streaming, frames, directory)
+
+
+def best_cpu_s(fn, frames, encoder, repeats: int) -> tuple[float, float]:
+    """(best CPU s, wall s of that run) of ``fn`` over ``repeats`` runs, each in a fresh directory."""
+    best = (float("inf"), 0.0)
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as tmp:
+            c0, t0 = _cpu_s(), time.perf_counter()
+            fn(frames, encoder, Path(tmp))
+            best = min(best, (_cpu_s() - c0, time.perf_counter() - t0))
+    return best
+
+
+def main(argv: list[str] | None = None) -> dict:
+    import builder  # noqa: F401  (sets MUJOCO_GL before mujoco renders)
+    from builder.constants import EPISODE_STEPS
+    from builder.writer import encoder_config
+
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    parser.add_argument("--size", default="480x640", help="HxW of the frames (default 480x640)")
+    parser.add_argument("--frames", type=int, default=EPISODE_STEPS)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--vcodec", default="h264")
+    args = parser.parse_args(argv)
+    height, width = (int(v) for v in args.size.split("x"))
+    frames = draw_frames(args.frames, height, width)
+    encoder = encoder_config(args.vcodec)
+    results = {
+        name: best_cpu_s(fn, frames, encoder, args.repeats)
+        for name, fn in (("pyav", encode_pyav), ("ours", encode_ours), ("lerobot", encode_lerobot))
+    }
+    print(f"## Episode video encoder: {args.frames} frames at {args.size}, {args.vcodec}")
+    print(f"CPU s per episode, best of {args.repeats}\n")
+    print("| encoder | CPU s | wall s |\n|---|---|---|")
+    for name, (cpu, wall) in results.items():
+        print(f"| {name} | {cpu:.2f} | {wall:.2f} |")
+    ratios = {
+        "ours_over_pyav": results["ours"][0] / results["pyav"][0],
+        "lerobot_over_ours": results["lerobot"][0] / results["ours"][0],
+    }
+    print(f"\nours / pyav: {ratios['ours_over_pyav']:.2f}")
+    print(f"lerobot / ours: {ratios['lerobot_over_ours']:.2f}")
+    summary = {"args": vars(args), "cpu_wall_s": results, "ratios": ratios}
+    print(json.dumps(summary))
+    return summary
+
+
+if __name__ == "__main__":
+    main()

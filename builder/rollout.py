@@ -9,6 +9,7 @@ recorded ``qpos``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import mujoco
@@ -34,6 +35,8 @@ SUBSTEPS = 10  # 2 ms physics steps per 20 ms control step
 # most objects drop, and a drop closes the gripper, which the robot's own check catches).
 SLIP_FRICTION = 0.2
 _SIDES = ("left", "right")
+# A callback on a simulation in progress: observe(model, data), read-only.
+Observer = Callable[[mujoco.MjModel, mujoco.MjData], None]
 # The point the mocap welds steer, in the gripper link's frame (m): the weld offset of the two bodies in
 # the reference pose (eq_data relpose, 13.47 cm along the pointing axis), the same for both arms.
 TOOL_POINT_OFFSET_M = np.array([0.1347, 0.0, -0.002])
@@ -190,13 +193,13 @@ class Simulator:
             return plan_transfer(left_start, right_start, np.array(setup.plan_xyz))
         return plan_insertion(left_start, right_start, np.array(setup.plan_xyz), np.array(setup.fixture_xyz))
 
-    def end_effector_pass(self, setup: EpisodeSetup, final_poses: dict | None = None) -> np.ndarray:
+    def end_effector_pass(self, setup: EpisodeSetup, observe: Observer | None = None) -> np.ndarray:
         """Run the scripted controller through the mocap welds.
 
         Args:
             setup: The attempt.
-            final_poses: If given, filled with the pass's own final ``object_pose`` (7,),
-                ``grasp_site`` (3,) and ``fixture_pose`` (7,) or None, to judge the pass by itself.
+            observe: Called as ``observe(model, data)`` after the reset and after every control step
+                (the benchmark renders ACT's cameras there); it must not change ``data``.
 
         Returns:
             (T + 1, 14) joint targets for the replay: measured arm joints at steps 0..T, with the
@@ -220,6 +223,8 @@ class Simulator:
         targets = np.empty((EPISODE_STEPS + 1, 14))
         targets[0] = robot.joint_state(data)
         targets[0, [6, 13]] = 0.0  # the grippers start commanded closed
+        if observe is not None:
+            observe(model, data)
         for t in range(EPISODE_STEPS):
             for i, s in enumerate(_SIDES):
                 traj = trajectories[s]
@@ -231,14 +236,19 @@ class Simulator:
                 trajectories["left"].gripper[t],
                 trajectories["right"].gripper[t],
             )
+            if observe is not None:
+                observe(model, data)
         return targets
 
-    def replay(self, setup: EpisodeSetup, targets: np.ndarray) -> EpisodeRecord:
+    def replay(
+        self, setup: EpisodeSetup, targets: np.ndarray, observe: Observer | None = None
+    ) -> EpisodeRecord:
         """Replay ``targets`` through the joint scene's actuators and record every frame.
 
         Frame t holds the state before action t; action t is the target the end-effector pass reached
         one step later. A slip pulse, if the setup has one, hits the object here only, so the arm's
-        commands are exactly those of the unperturbed plan.
+        commands are exactly those of the unperturbed plan. ``observe`` is called as in
+        :meth:`end_effector_pass`.
         """
         model, robot, task = self.joint_model, self.joint_robot, self.task
         apply_friction(model, task, setup.object_friction)
@@ -263,6 +273,8 @@ class Simulator:
                 fixture_pose[i] = np.r_[data.xpos[fixture_body], data.xquat[fixture_body]]
 
         actions = targets[1:]
+        if observe is not None:
+            observe(model, data)
         for t in range(n):
             # Effort is the actuator force of the last physics substep, as a servo's current reading
             # lags its position reading; positions and velocities are those after the step.
@@ -285,6 +297,8 @@ class Simulator:
                     data.ctrl[act] = value
                 robot.set_gripper(data, s, actions[t, offset + 6])
             mujoco.mj_step(model, data, nstep=SUBSTEPS)
+            if observe is not None:
+                observe(model, data)
         mujoco.mj_forward(model, data)
         record_privileged(n)
         return EpisodeRecord(

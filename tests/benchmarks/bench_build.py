@@ -205,12 +205,22 @@ def encode_frames(frames: list[np.ndarray], encoder, path: Path) -> None:
         container.mux(stream.encode())
 
 
+# Episodes drawn and encoded for the floor: software rendering times vary by about 10 % from one run
+# to the next here, so the floor takes the median of a few episodes rather than one.
+FLOOR_DRAWN_EPISODES = 3
+
+
+def _median(times: list[tuple[float, float]]) -> tuple[float, float]:
+    return float(np.median([t[0] for t in times])), float(np.median([t[1] for t in times]))
+
+
 def measure_floor(root: Path, n_physics: int, image_size: tuple[int, int], tmp: Path) -> dict:
     """Physics, drawing and encoding alone, serially, on the first kept episodes of the build at ``root``.
 
     Returns:
-        ``{"physics", "render", "encode"}``: ``(wall_s, cpu_s)`` per episode, and ``same_episodes``:
-        whether the replayed states equal the dataset's first episode.
+        ``{"physics", "render", "encode"}``: ``(wall_s, cpu_s)`` per episode (physics: mean over
+        ``n_physics`` episodes; render and encode: median over up to ``FLOOR_DRAWN_EPISODES``), and
+        ``same_episodes``: whether the replayed states equal the dataset's first episode.
     """
     import pandas as pd
 
@@ -231,43 +241,57 @@ def measure_floor(root: Path, n_physics: int, image_size: tuple[int, int], tmp: 
     first = pd.read_parquet(sorted((root / "data").rglob("*.parquet"))[0])
     stored = np.stack(first.loc[first["episode_index"] == 0, STATE_KEY].to_numpy())
     same = bool(np.array_equal(stored, records[0].state.astype(np.float32)))
-    result = {"physics": physics, "same_episodes": same}
+    encoder = encoder_config(cfg.vcodec)
+    draws, encodes = {}, {}
     with top_camera(sim.joint_model, *image_size) as draw:
         draw(records[0].qpos[0])  # the builder creates its renderer once per shard, not per frame
-        with _clock(result, "render"):
-            frames = [draw(q) for q in records[0].qpos]
-    # Importing lerobot and probing the codecs (seconds) happen once per worker in a build, not per episode.
-    encoder = encoder_config(cfg.vcodec)
-    encode_frames(frames[:2], encoder, tmp / "warmup.mp4")
-    with _clock(result, "encode"):
-        encode_frames(frames, encoder, tmp / "floor.mp4")
-    return result
+        for i, record in enumerate(records[:FLOOR_DRAWN_EPISODES]):
+            with _clock(draws, i):
+                frames = [draw(q) for q in record.qpos]
+            if i == 0:
+                # Importing lerobot and probing the codecs happen once per worker in a build.
+                encode_frames(frames[:2], encoder, tmp / "warmup.mp4")
+            with _clock(encodes, i):
+                encode_frames(frames, encoder, tmp / f"floor_{i}.mp4")
+            del frames
+    return {
+        "physics": physics,
+        "same_episodes": same,
+        "render": _median(list(draws.values())),
+        "encode": _median(list(encodes.values())),
+    }
 
 
 # --- reference: ACT's record_sim_episodes.py --------------------------------------------------------
 
 
+class _PassCutError(Exception):
+    """Raised by the reference's observer to end a pass after ``--ref-steps`` steps."""
+
+
 def reference_episode(cfg: BuildConfig, index: int, image_size: tuple[int, int], n_steps: int) -> dict:
     """One episode the way ACT records it: both passes, three cameras at default quality at every step.
 
-    The loops are those of :class:`builder.rollout.Simulator` with ACT's observation (three renders)
-    after the reset and after every control step. With ``n_steps`` below the episode length, each
-    pass stops there and the times are scaled to the full 401 observations per pass.
+    It runs :class:`builder.rollout.Simulator`'s two passes with ACT's observation (three renders) as
+    their ``observe`` hook, which is called after the reset and after every control step. With
+    ``n_steps`` below the episode length, each pass is cut there and the times are scaled to the
+    full 401 observations per pass.
 
     Returns:
-        ``wall_s`` and ``cpu_s`` for the episode, ``steps`` simulated per pass, and, for a full
-        episode, ``same_physics``: whether its joint targets and states equal the builder's.
+        ``wall_s`` and ``cpu_s`` for the episode, ``steps`` simulated per pass, and ``same_physics``:
+        whether the observed passes gave the same joint targets and states as unobserved ones (so the
+        reference does the builder's physics; checked on a full episode only).
     """
     import mujoco
 
     from builder.constants import EPISODE_STEPS
-    from builder.perturb import apply_friction, place_objects
-    from builder.rollout import SLIP_FRICTION, SUBSTEPS, Simulator, weld_consistent_mocap
+    from builder.rollout import Simulator
     from builder.tasks import get_task
 
-    sides = ("left", "right")
     setup = attempt_setup(cfg, index)
     sim = Simulator(get_task(cfg.task))  # freshly loaded scenes: default quality, shadows and 4x MSAA
+    targets = sim.end_effector_pass(setup)  # untimed: the replay's input when a cut pass has none
+    record = sim.replay(setup, targets)
     height, width = image_size
     for model in (sim.ee_model, sim.joint_model):
         model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
@@ -280,74 +304,29 @@ def reference_episode(cfg: BuildConfig, index: int, image_size: tuple[int, int],
         for camera in CAMERAS:
             renderer.update_scene(data, camera=camera)
             images.append(renderer.render())
+        if len(images) == (n_steps + 1) * len(CAMERAS) and n_steps < EPISODE_STEPS:
+            raise _PassCutError
+
+    def observed(run_pass):
+        images.clear()  # ACT keeps them for its HDF5; writing is not timed here
+        try:
+            return run_pass()
+        except _PassCutError:
+            return None
 
     timing: dict = {}
     try:
         with _clock(timing, "episode"):
-            # End-effector pass (Simulator.end_effector_pass, observed).
-            model, robot = sim.ee_model, sim.ee_robot
-            apply_friction(model, sim.task, setup.object_friction)
-            data = mujoco.MjData(model)
-            robot.reset(data)
-            place_objects(model, data, sim.task, setup)
-            mujoco.mj_forward(model, data)
-            starts = {
-                s: weld_consistent_mocap(model, i, robot.gripper_pose(data, s)) for i, s in enumerate(sides)
-            }
-            for i, s in enumerate(sides):
-                data.mocap_pos[i], data.mocap_quat[i] = starts[s][:3], starts[s][3:]
-            trajectories = dict(zip(sides, sim.plan(setup, starts["left"], starts["right"]), strict=True))
-            targets = np.zeros((EPISODE_STEPS + 1, 14))
-            targets[0] = robot.joint_state(data)
-            targets[0, [6, 13]] = 0.0
-            observe(model, data)
-            for t in range(n_steps):
-                for i, s in enumerate(sides):
-                    data.mocap_pos[i], data.mocap_quat[i] = trajectories[s].xyz[t], trajectories[s].quat[t]
-                    robot.set_gripper(data, s, trajectories[s].gripper[t])
-                mujoco.mj_step(model, data, nstep=SUBSTEPS)
-                targets[t + 1] = robot.joint_state(data)
-                targets[t + 1, 6], targets[t + 1, 13] = (
-                    trajectories["left"].gripper[t],
-                    trajectories["right"].gripper[t],
-                )
-                observe(model, data)
-            images.clear()  # ACT keeps them for its HDF5; writing is not timed here
-            # Joint replay (Simulator.replay, observed).
-            model, robot = sim.joint_model, sim.joint_robot
-            apply_friction(model, sim.task, setup.object_friction)
-            data = mujoco.MjData(model)
-            robot.reset(data)
-            place_objects(model, data, sim.task, setup)
-            mujoco.mj_forward(model, data)
-            object_dof = model.joint(sim.task.object_joint).dofadr[0]
-            states = np.zeros((EPISODE_STEPS, 14))
-            observe(model, data)
-            for t in range(n_steps):
-                states[t] = robot.joint_state(data)
-                if t == setup.slip_step:
-                    apply_friction(model, sim.task, SLIP_FRICTION)
-                    data.qvel[object_dof : object_dof + 3] += setup.slip_velocity_m_s * np.asarray(
-                        sim.task.slip_direction
-                    )
-                for s, offset in (("left", 0), ("right", 7)):
-                    for act, value in zip(robot.arm_act[s], targets[t + 1, offset : offset + 6], strict=True):
-                        data.ctrl[act] = value
-                    robot.set_gripper(data, s, targets[t + 1, offset + 6])
-                mujoco.mj_step(model, data, nstep=SUBSTEPS)
-                observe(model, data)
-            images.clear()
+            observed_targets = observed(lambda: sim.end_effector_pass(setup, observe=observe))
+            observed_record = observed(lambda: sim.replay(setup, targets, observe=observe))
     finally:
         for renderer in renderers.values():
             renderer.close()
     scale = (EPISODE_STEPS + 1) / (n_steps + 1)
     result = {"wall_s": timing["episode"][0] * scale, "cpu_s": timing["episode"][1] * scale, "steps": n_steps}
     if n_steps == EPISODE_STEPS:
-        builder_sim = Simulator(get_task(cfg.task))
-        builder_targets = builder_sim.end_effector_pass(setup)
-        record = builder_sim.replay(setup, builder_targets)
         result["same_physics"] = bool(
-            np.array_equal(targets, builder_targets) and np.array_equal(states, record.state)
+            np.array_equal(observed_targets, targets) and np.array_equal(observed_record.state, record.state)
         )
     return result
 
@@ -483,7 +462,10 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--workers", type=int, default=None, help="build workers (default: one per CPU)")
     parser.add_argument("--seed", type=int, default=42)
     parser.add_argument(
-        "--floor-episodes", type=int, default=None, help="episodes for the physics floor (default 4)"
+        "--floor-episodes",
+        type=int,
+        default=None,
+        help="episodes for the physics floor (default 4; up to 3 of them are also drawn and encoded)",
     )
     parser.add_argument("--ref-episodes", type=int, default=1, help="episodes for the reference (0: skip it)")
     parser.add_argument(

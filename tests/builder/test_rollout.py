@@ -57,3 +57,24 @@ def test_slip_draws_are_recorded():
     low, high = SLIP_WINDOW["transfer"]
     assert low <= row["slip_step"] <= high
     assert SLIP_VELOCITY_RANGE_M_S[0] <= row["slip_velocity_m_s"] <= SLIP_VELOCITY_RANGE_M_S[1]
+
+
+def test_observe_sees_every_step_of_both_passes_and_changes_nothing():
+    """The observe hook runs after the reset and after each of the 400 steps of each pass, on that pass's
+    own model, and an observed episode equals an unobserved one."""
+    sim = Simulator(get_task("transfer"))
+    setup = draw_setup(sim.task, 42, 0, 0, 0, None, "true")
+    seen: list = []
+
+    def observe(model, data):
+        seen.append((model, float(data.time)))
+
+    targets = sim.end_effector_pass(setup, observe=observe)
+    record = sim.replay(setup, targets, observe=observe)
+    assert [m for m, _ in seen] == [sim.ee_model] * (EPISODE_STEPS + 1) + [sim.joint_model] * (
+        EPISODE_STEPS + 1
+    )
+    times = [t for _, t in seen[: EPISODE_STEPS + 1]]
+    assert times[0] == 0.0 and all(b > a for a, b in zip(times, times[1:], strict=False))
+    plain = sim.run(setup)
+    assert np.array_equal(record.state, plain.state) and np.array_equal(record.action, plain.action)

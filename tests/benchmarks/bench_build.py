@@ -205,6 +205,7 @@ def encode_frames(frames: list[np.ndarray], encoder, path: Path) -> None:
         container.mux(stream.encode())
 
 
+FLOOR_PARTS = ("physics", "render", "encode")
 # Episodes drawn and encoded for the floor: software rendering times vary by about 10 % from one run
 # to the next here, so the floor takes the median of a few episodes rather than one.
 FLOOR_DRAWN_EPISODES = 3
@@ -260,6 +261,19 @@ def measure_floor(root: Path, n_physics: int, image_size: tuple[int, int], tmp: 
         "render": _median(list(draws.values())),
         "encode": _median(list(encodes.values())),
     }
+
+
+def measure_floor_on(root: Path, args, image_size: tuple[int, int], tmp: Path) -> dict:
+    """:func:`measure_floor` on the build at ``root``, announced on stderr."""
+    print(f"measuring the floor on {root.name} ...", file=sys.stderr, flush=True)
+    n_built = len(kept_attempts(root)[1])
+    return measure_floor(root, min(args.floor_episodes, n_built), image_size, tmp)
+
+
+def mean_floor(floors: list[dict]) -> dict:
+    """The mean of floor measurements, component by component, with each measurement kept in ``runs``."""
+    mean = {k: tuple(float(np.mean([f[k][i] for f in floors])) for i in (0, 1)) for k in FLOOR_PARTS}
+    return {**mean, "same_episodes": all(f["same_episodes"] for f in floors), "runs": floors}
 
 
 # --- reference: ACT's record_sim_episodes.py --------------------------------------------------------
@@ -345,8 +359,8 @@ def summarize(builds: list[dict], floor: dict, reference: list[dict], cores: int
     n = ours["episodes"]
     ours_wall = sum(ours["wall_s"].values()) / n
     ours_cpu = ours["tree_cpu_s"] / n
-    floor_wall = sum(floor[k][0] for k in ("physics", "render", "encode"))
-    floor_cpu = sum(floor[k][1] for k in ("physics", "render", "encode"))
+    floor_wall = sum(floor[k][0] for k in FLOOR_PARTS)
+    floor_cpu = sum(floor[k][1] for k in FLOOR_PARTS)
     out = {
         "ours_wall_s_per_episode": ours_wall,
         "ours_cpu_s_per_episode": ours_cpu,
@@ -395,17 +409,20 @@ def print_report(
         "\nPhysics, render and encode+write of ours are worker-seconds per kept episode (wall time inside "
         "the workers); render overlaps with the encoder thread.\n"
     )
-    print("| floor, per episode (serial) | wall s | CPU s |")
-    print("|---|---|---|")
+    runs = floor["runs"]
+    labels = ["before the largest build", "after it"] if len(runs) == 2 else ["after the build"]
+    print("| floor, per episode (serial), wall / CPU s | " + " | ".join(labels) + " | used (mean) |")
+    print("|---|" + "---|" * (len(runs) + 1))
     for key, label in (
         ("physics", "physics, both passes"),
         ("render", "draw 400 top frames"),
         ("encode", "encode 400 frames (PyAV)"),
     ):
-        print(f"| {label} | {floor[key][0]:.2f} | {floor[key][1]:.2f} |")
+        cells = [f"{r[key][0]:.2f} / {r[key][1]:.2f}" for r in [*runs, floor]]
+        print(f"| {label} | " + " | ".join(cells) + " |")
     print(
-        f"| total / {cores} cores | {ratios['floor_wall_s_per_episode']:.2f} | "
-        f"{ratios['floor_cpu_s_per_episode']:.2f} (not divided) |"
+        f"\nFloor per episode on {cores} cores: {ratios['floor_wall_s_per_episode']:.2f} s wall "
+        f"(serial wall / {cores}), {ratios['floor_cpu_s_per_episode']:.2f} CPU s (not divided)."
     )
     print(f"\nFloor replays the build's own episodes: {'yes' if floor['same_episodes'] else 'NO'}")
     if reference:
@@ -505,8 +522,13 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         base = Path(args.keep) if args.keep else Path(tmp)
         base.mkdir(parents=True, exist_ok=True)
-        builds = []
+        builds, floors = [], []
         for n in sizes:
+            if n == sizes[-1] and builds:
+                # The machine's speed drifts over minutes here (other tenants), so the floor brackets the
+                # largest build: once before it, on the previous build (same seed, same first episodes),
+                # and once after. The ratios use the mean of the two.
+                floors.append(measure_floor_on(base / f"build_{sizes[-2]}", args, image_size, Path(tmp)))
             print(f"building {n} kept episodes at {args.image_size} ...", file=sys.stderr, flush=True)
             b = run_build(args.task, n, args.image_size, args.workers, args.seed, base / f"build_{n}")
             builds.append(b)
@@ -518,8 +540,8 @@ def main(argv: list[str] | None = None) -> int:
                 flush=True,
             )
         largest = base / f"build_{sizes[-1]}"
-        print("measuring the floor ...", file=sys.stderr, flush=True)
-        floor = measure_floor(largest, min(args.floor_episodes, sizes[-1]), image_size, Path(tmp))
+        floors.append(measure_floor_on(largest, args, image_size, Path(tmp)))
+        floor = mean_floor(floors)
         cfg, kept = kept_attempts(largest)
         reference = []
         for index in kept[: args.ref_episodes]:

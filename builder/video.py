@@ -7,9 +7,9 @@ encoder (the writer's documented ``streaming_encoder`` argument): the writer cal
 lerobot then files the MP4 and the statistics as it does for its own encoder, so the dataset on
 disk is the same LeRobot v3.0 dataset.
 
-It does the same job as lerobot's ``StreamingVideoEncoder`` for about 0.57 of its CPU, within a few
-percent of the bare PyAV encode (``python tests/benchmarks/bench_encoder.py``: 400 frames at 480x640,
-lerobot 2.77 CPU s, ours 1.55, PyAV alone 1.51), and never loses a frame:
+It does the same job as lerobot's ``StreamingVideoEncoder`` for 0.55 to 0.57 of its CPU, 1.1 to 1.25 x
+the bare PyAV encode (``python tests/benchmarks/bench_encoder.py``, 400 frames at 480x640, two runs:
+lerobot's 2.88 and 2.58 CPU s, ours 1.58 and 1.47, PyAV alone 1.28 and 1.37), and never loses a frame:
 
 * image statistics of every frame are counted exactly in 256-bin histograms
   (:mod:`builder.image_stats`), not estimated with ``RunningQuantileStats``;

@@ -1,8 +1,8 @@
-"""Benchmark: the builder's episode video encoder against lerobot's streaming encoder and bare PyAV.
+"""Benchmark: the builder's episode writing against lerobot's streaming encoder and bare PyAV.
 
 Usage::
 
-    python tests/benchmarks/bench_encoder.py                  # 400 real 480x640 frames, best of 3
+    python tests/benchmarks/bench_encoder.py                  # 400 real 480x640 frames, best of 5
     python tests/benchmarks/bench_encoder.py --size 240x320 --repeats 5
 
 All three encode the same top-camera frames of a moving arm, drawn once beforehand, with the builder's
@@ -12,15 +12,19 @@ codec settings (``builder.writer.encoder_config``) and one codec thread, in this
 * **ours**: ``builder.video.EpisodeVideoEncoder`` as lerobot's writer drives it (a thread, a queue,
   exact image statistics);
 * **lerobot**: lerobot's ``StreamingVideoEncoder`` with a queue that holds the episode (its default
-  drops frames), as lerobot's writer drives it.
+  drops frames), as lerobot's writer drives it;
+* **writer**: a whole episode through ``builder.writer.add_episode`` into a dataset from
+  ``builder.writer.create_dataset``: lerobot's ``add_frame`` and ``save_episode`` with our encoder, that is
+  everything a build does per episode besides physics and drawing.
 
 It prints CPU seconds (user + system, all threads) per episode, best of ``--repeats``, and the ratios
-ours / pyav and lerobot / ours. The last line is a JSON object of every number.
+ours / pyav, lerobot / ours and writer / pyav. The last line is a JSON object of every number.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import resource
 import tempfile
@@ -87,14 +91,32 @@ def encode_lerobot(frames, encoder, directory: Path) -> dict:
     return _drive(streaming, frames, directory)
 
 
-def best_cpu_s(fn, frames, encoder, repeats: int) -> tuple[float, float]:
-    """(best CPU s, wall s of that run) of ``fn`` over ``repeats`` runs, each in a fresh directory."""
-    best = (float("inf"), 0.0)
+def write_episode(frames, encoder, directory: Path, vcodec: str = "h264") -> None:
+    """One episode through the builder's writer (zero joint arrays; the frames are what costs)."""
+    from types import SimpleNamespace
+
+    from builder.writer import add_episode, create_dataset
+
+    zeros = np.zeros((len(frames), 14), dtype=np.float32)
+    record = SimpleNamespace(state=zeros, velocity=zeros, effort=zeros, action=zeros)
+    dataset = create_dataset(directory / "ds", "bench/encoder", frames[0].shape[:2], vcodec)
+    add_episode(dataset, record, frames, "bench", True, True)
+    dataset.finalize()
+
+
+def best_cpu_s(methods: dict, frames, encoder, repeats: int) -> dict[str, tuple[float, float]]:
+    """``{name: (best CPU s, wall s of that run)}`` over ``repeats`` rounds, each in a fresh directory.
+
+    Every round runs each method once, in turn, so a drift in the machine's speed (10 to 30 % over
+    minutes here) reaches all of them alike.
+    """
+    best = {name: (float("inf"), 0.0) for name in methods}
     for _ in range(repeats):
-        with tempfile.TemporaryDirectory() as tmp:
-            c0, t0 = _cpu_s(), time.perf_counter()
-            fn(frames, encoder, Path(tmp))
-            best = min(best, (_cpu_s() - c0, time.perf_counter() - t0))
+        for name, fn in methods.items():
+            with tempfile.TemporaryDirectory() as tmp:
+                c0, t0 = _cpu_s(), time.perf_counter()
+                fn(frames, encoder, Path(tmp))
+                best[name] = min(best[name], (_cpu_s() - c0, time.perf_counter() - t0))
     return best
 
 
@@ -108,16 +130,19 @@ def main(argv: list[str] | None = None) -> dict:
     )
     parser.add_argument("--size", default="480x640", help="HxW of the frames (default 480x640)")
     parser.add_argument("--frames", type=int, default=EPISODE_STEPS)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--vcodec", default="h264")
     args = parser.parse_args(argv)
     height, width = (int(v) for v in args.size.split("x"))
     frames = draw_frames(args.frames, height, width)
     encoder = encoder_config(args.vcodec)
-    results = {
-        name: best_cpu_s(fn, frames, encoder, args.repeats)
-        for name, fn in (("pyav", encode_pyav), ("ours", encode_ours), ("lerobot", encode_lerobot))
+    methods = {
+        "pyav": encode_pyav,
+        "ours": encode_ours,
+        "lerobot": encode_lerobot,
+        "writer": functools.partial(write_episode, vcodec=args.vcodec),
     }
+    results = best_cpu_s(methods, frames, encoder, args.repeats)
     print(f"## Episode video encoder: {args.frames} frames at {args.size}, {args.vcodec}")
     print(f"CPU s per episode, best of {args.repeats}\n")
     print("| encoder | CPU s | wall s |\n|---|---|---|")
@@ -126,9 +151,11 @@ def main(argv: list[str] | None = None) -> dict:
     ratios = {
         "ours_over_pyav": results["ours"][0] / results["pyav"][0],
         "lerobot_over_ours": results["lerobot"][0] / results["ours"][0],
+        "writer_over_pyav": results["writer"][0] / results["pyav"][0],
     }
     print(f"\nours / pyav: {ratios['ours_over_pyav']:.2f}")
     print(f"lerobot / ours: {ratios['lerobot_over_ours']:.2f}")
+    print(f"writer / pyav: {ratios['writer_over_pyav']:.2f}")
     summary = {"args": vars(args), "cpu_wall_s": results, "ratios": ratios}
     print(json.dumps(summary))
     return summary

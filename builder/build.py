@@ -136,6 +136,10 @@ def _run_physics(cfg: BuildConfig, spec: AttemptSpec, work: Path, backend, progr
 # --- shard phase --------------------------------------------------------------------------------------
 
 
+def _shard_path(work: Path, shard: int) -> Path:
+    return work / "shards" / f"shard_{shard:04d}"
+
+
 def _shard_unit(cfg_dict: dict, shard: int, attempts: list[int], work: str) -> dict:
     """Render and write kept attempts ``attempts`` as the LeRobot dataset ``shards/shard_NNNN``."""
     from .render import top_camera
@@ -143,7 +147,7 @@ def _shard_unit(cfg_dict: dict, shard: int, attempts: list[int], work: str) -> d
     from .writer import add_episode, create_dataset
 
     cfg = BuildConfig.from_dict(cfg_dict)
-    final = Path(work) / "shards" / f"shard_{shard:04d}"
+    final = _shard_path(Path(work), shard)
     if final.exists():
         return {}
     tmp = final.with_name(final.name + ".tmp")
@@ -255,7 +259,7 @@ def _merge_unit(cfg_dict: dict, work: str, n_shards: int, rows: list[dict], kept
         return
     merged = work / "merged"
     shutil.rmtree(merged, ignore_errors=True)
-    shards = [work / "shards" / f"shard_{j:04d}" for j in range(n_shards)]
+    shards = [_shard_path(work, j) for j in range(n_shards)]
     merge_shards(shards, merged, cfg.repo_id)
     write_splits(merged, split_ranges(cfg.n_episodes, cfg.n_test))
     table = pd.DataFrame(rows)
@@ -306,12 +310,16 @@ def build(cfg: BuildConfig, progress: bool = True) -> dict:
         blocks = [kept[i : i + SHARD_EPISODES] for i in range(0, len(kept), SHARD_EPISODES)]
         (work / "shards").mkdir(exist_ok=True)
         timings = {"render_s": 0.0, "write_s": 0.0}
-        units = [(cfg.to_dict(), j, b, str(work)) for j, b in enumerate(blocks)]
-        with _bar(progress, len(kept), f"write {cfg.task}") as bar:
-            for block, shard_timings in zip(blocks, backend.map(_shard_unit, units), strict=True):
+        # Shards finished before an interruption are not resubmitted; the bar starts at their episodes,
+        # so its rate and ETA count only the work done now.
+        todo = [j for j in range(len(blocks)) if not _shard_path(work, j).exists()]
+        done = len(kept) - sum(len(blocks[j]) for j in todo)
+        units = [(cfg.to_dict(), j, blocks[j], str(work)) for j in todo]
+        with _bar(progress, len(kept), f"write {cfg.task}", initial=done) as bar:
+            for j, shard_timings in zip(todo, backend.map(_shard_unit, units), strict=True):
                 for key, value in shard_timings.items():
                     timings[key] += value
-                bar.update(len(block))
+                bar.update(len(blocks[j]))
         t2 = time.perf_counter()
         list(backend.map(_merge_unit, [(cfg.to_dict(), str(work), len(blocks), rows, kept)]))
     _publish(root, work)

@@ -186,6 +186,32 @@ class Simulator:
             model.opt.timestep = DEFAULT_TIMESTEP_S
         self.ee_robot = Robot(self.ee_model)
         self.joint_robot = Robot(self.joint_model)
+        # Per scene: its robot and the object's and fixture's body ids, for privileged_pose.
+        self._privileged = {
+            id(model): (
+                robot,
+                model.body(task.object_body).id,
+                model.body(task.fixture_body).id if task.fixture_body is not None else None,
+            )
+            for model, robot in ((self.ee_model, self.ee_robot), (self.joint_model, self.joint_robot))
+        }
+        self._receiver = "left" if task.name == "transfer" else "right"
+
+    def privileged_pose(
+        self, model: mujoco.MjModel, data: mujoco.MjData
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """The simulator state the labels read, in either scene (``ee_model`` or ``joint_model``).
+
+        Returns:
+            The object's pose (7,: position, quaternion), the receiving gripper's tool point (3,) and
+            the fixture's pose (7,), or None for a task without a fixture.
+        """
+        robot, object_body, fixture_body = self._privileged[id(model)]
+        object_pose = np.r_[data.xpos[object_body], data.xquat[object_body]]
+        fixture_pose = None
+        if fixture_body is not None:
+            fixture_pose = np.r_[data.xpos[fixture_body], data.xquat[fixture_body]]
+        return object_pose, robot.tool_point(data, self._receiver), fixture_pose
 
     def plan(self, setup: EpisodeSetup, left_start: np.ndarray, right_start: np.ndarray):
         """The controller's trajectories for this attempt, from the pose it plans from."""
@@ -261,16 +287,12 @@ class Simulator:
         qpos = np.empty((n, model.nq))
         object_pose, grasp_site = np.empty((n + 1, 7)), np.empty((n + 1, 3))
         fixture_pose = np.empty((n + 1, 7)) if task.fixture_body is not None else None
-        receiver = "left" if task.name == "transfer" else "right"
-        object_body = model.body(task.object_body).id
-        fixture_body = model.body(task.fixture_body).id if task.fixture_body is not None else None
         object_dof = model.joint(task.object_joint).dofadr[0]
 
         def record_privileged(i: int) -> None:
-            object_pose[i] = np.r_[data.xpos[object_body], data.xquat[object_body]]
-            grasp_site[i] = robot.tool_point(data, receiver)
+            object_pose[i], grasp_site[i], fixture = self.privileged_pose(model, data)
             if fixture_pose is not None:
-                fixture_pose[i] = np.r_[data.xpos[fixture_body], data.xquat[fixture_body]]
+                fixture_pose[i] = fixture
 
         actions = targets[1:]
         if observe is not None:

@@ -1,7 +1,7 @@
 """Per-episode MP4 encoding, fed frame by frame while the episode is drawn.
 
-:class:`EpisodeVideoEncoder` is what a build hands lerobot's ``DatasetWriter`` as its streaming
-encoder (the writer's documented ``streaming_encoder`` argument): the writer calls
+:class:`EpisodeVideoEncoder` is what a build gives lerobot's ``DatasetWriter`` as its streaming
+encoder (through ``LeRobotDataset``'s encoder factory, see ``builder/writer.py``): the writer calls
 ``start_episode`` on an episode's first frame, ``feed_frame`` for every frame, and
 ``finish_episode`` in ``save_episode``, which returns each camera's MP4 and its image statistics.
 lerobot then files the MP4 and the statistics as it does for its own encoder, so the dataset on

@@ -266,8 +266,7 @@ def measure_floor(root: Path, n_physics: int, image_size: tuple[int, int], tmp: 
 def measure_floor_on(root: Path, args, image_size: tuple[int, int], tmp: Path) -> dict:
     """:func:`measure_floor` on the build at ``root``, announced on stderr."""
     print(f"measuring the floor on {root.name} ...", file=sys.stderr, flush=True)
-    n_built = len(kept_attempts(root)[1])
-    return measure_floor(root, min(args.floor_episodes, n_built), image_size, tmp)
+    return measure_floor(root, args.floor_episodes, image_size, tmp)  # capped at the build's episodes
 
 
 def mean_floor(floors: list[dict]) -> dict:

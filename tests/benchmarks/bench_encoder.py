@@ -53,14 +53,10 @@ def draw_frames(n: int, height: int, width: int) -> list[np.ndarray]:
 
 
 def encode_pyav(frames, encoder, directory: Path) -> None:
-    from builder.constants import FPS
-    from builder.video import encode_frame, open_stream
+    # The floor's encode in bench_build (this script's folder is first on sys.path).
+    from bench_build import encode_frames
 
-    container, stream = open_stream(directory / "pyav.mp4", encoder, FPS, *frames[0].shape[:2], threads=1)
-    with container:
-        for i, frame in enumerate(frames):
-            encode_frame(container, stream, frame, i)
-        container.mux(stream.encode())
+    encode_frames(frames, encoder, directory / "pyav.mp4")
 
 
 def _drive(streaming_encoder, frames, directory: Path) -> dict:

@@ -11,7 +11,6 @@ from __future__ import annotations
 import argparse
 
 import mujoco
-import numpy as np
 
 from builder.labels import failure_mode, robot_flag
 from builder.perturb import draw_setup
@@ -31,14 +30,9 @@ def ee_success(sim: Simulator, setup) -> bool:
     """Whether the end-effector pass by itself ends with the object at its target."""
     seen: dict = {}
     sim.end_effector_pass(setup, observe=lambda model, data: seen.update(data=data))
-    data, task = seen["data"], sim.task  # the pass's own state, after its last step
+    data = seen["data"]  # the pass's own state, after its last step
     mujoco.mj_forward(sim.ee_model, data)
-    obj = np.r_[data.body(task.object_body).xpos, data.body(task.object_body).xquat]
-    site = sim.ee_robot.tool_point(data, "left" if task.name == "transfer" else "right")
-    fixture = None
-    if task.fixture_body is not None:
-        fixture = np.r_[data.body(task.fixture_body).xpos, data.body(task.fixture_body).xquat]
-    return failure_mode(task.name, obj, site, fixture) == "none"
+    return failure_mode(sim.task.name, *sim.privileged_pose(sim.ee_model, data)) == "none"
 
 
 def main() -> None:

@@ -12,8 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import SLIP_VELOCITY_RANGE_M_S, SLIP_WINDOW, PerturbationConfig
-from .labels import failure_mode, robot_flag
+from .config import SLIP_VELOCITY_RANGE_M_S, PerturbationConfig
+from .labels import FAILURE_MODES, failure_mode, gt_success, outcomes, robot_flag
 from .perturb import EpisodeSetup, draw_setup
 from .rollout import EpisodeRecord, Simulator
 from .tasks import get_task
@@ -27,19 +27,25 @@ class AttemptSpec:
     seed: int
     perturbation: PerturbationConfig
     plan_from: str
+    flag_mode: str = ""  # empty: the task's own
+
+    def __post_init__(self):
+        """Resolve the task's default flag strictness."""
+        if not self.flag_mode:
+            object.__setattr__(self, "flag_mode", get_task(self.task).flag_mode)
 
     def setup(self, index: int) -> EpisodeSetup:
         """Draw attempt ``index``'s layout and perturbations (see :func:`builder.perturb.draw_setup`)."""
-        p = self.perturbation
+        p, task = self.perturbation, get_task(self.task)
         return draw_setup(
-            get_task(self.task),
+            task,
             self.seed,
             index,
             p.planar_jitter_m,
             p.yaw_jitter_deg,
             p.friction_range,
             self.plan_from,
-            slip_window=SLIP_WINDOW[self.task] if p.slip else None,
+            slip_window=task.slip_window if p.slip else None,
             slip_velocity_range_m_s=SLIP_VELOCITY_RANGE_M_S,
         )
 
@@ -58,6 +64,44 @@ def worker_simulator(task: str) -> Simulator:
     return Simulator(get_task(task))
 
 
+def label_record(task: str, record: EpisodeRecord, flag_mode: str) -> dict:
+    """Every label of one simulated attempt, and the quantities they are judged from.
+
+    Args:
+        task: Task name.
+        record: The attempt's recorded and privileged arrays.
+        flag_mode: Strictness of the robot's check.
+
+    Returns:
+        ``robot_flag``, ``gt_success``, ``failure_mode``, the ``outcome_*`` quantities at the last
+        frame, and ``gt_success_later``, the label judged again after the unrecorded hold.
+    """
+    final_fixture = record.fixture_pose[-1] if record.fixture_pose is not None else None
+    outcome = outcomes(task, record.object_pose[-1], record.tool_points[-1], final_fixture)
+    later = outcomes(task, record.later_object_pose, record.later_tool_points, record.later_fixture_pose)
+    mode = failure_mode(
+        task,
+        record.object_pose[-1],
+        record.tool_points[-1],
+        final_fixture,
+        max_object_height_m=float(record.object_pose[:, 2].max()),
+    )
+    return {
+        "robot_flag": robot_flag(task, record.state, record.action, flag_mode),
+        "gt_success": gt_success(task, outcome),
+        "gt_success_later": gt_success(task, later),
+        "failure_mode": mode,
+        **outcome,
+    }
+
+
+def _pose_columns(prefix: str, values, names) -> dict:
+    return {f"{prefix}_{name}": float(v) for name, v in zip(names, values, strict=True)}
+
+
+_POSE = ("x_m", "y_m", "z_m", "qw", "qx", "qy", "qz")
+
+
 def run_attempt(spec: AttemptSpec, index: int, keep_record: bool = True) -> AttemptOutcome:
     """Simulate and label attempt ``index`` of the job ``spec``.
 
@@ -67,25 +111,21 @@ def run_attempt(spec: AttemptSpec, index: int, keep_record: bool = True) -> Atte
         keep_record: Return the recorded arrays of a flagged attempt (for writing).
 
     Returns:
-        The outcome; ``row`` holds the setup, the labels and the final privileged poses.
+        The outcome; ``row`` holds the setup, the labels, the outcome quantities and every final
+        privileged pose the labels read (object, both tool points, socket).
     """
     start = time.perf_counter()
     setup = spec.setup(index)
     record = worker_simulator(spec.task).run(setup)
-    fixture_final = record.fixture_pose[-1] if record.fixture_pose is not None else None
-    flag = robot_flag(spec.task, record.state, record.action)
-    mode = failure_mode(spec.task, record.object_pose[-1], record.grasp_site[-1], fixture_final)
     row = setup.to_row()
-    row.update(robot_flag=flag, gt_success=mode == "none", failure_mode=mode)
-    for name, value in zip(
-        ("x_m", "y_m", "z_m", "qw", "qx", "qy", "qz"), record.object_pose[-1], strict=True
-    ):
-        row[f"final_object_{name}"] = float(value)
-    if fixture_final is not None:
-        for name, value in zip(("x_m", "y_m", "z_m"), fixture_final[:3], strict=True):
-            row[f"final_fixture_{name}"] = float(value)
+    row.update(label_record(spec.task, record, spec.flag_mode))
+    row.update(_pose_columns("final_object", record.object_pose[-1], _POSE))
+    for side, point in zip(("left", "right"), record.tool_points[-1], strict=True):
+        row.update(_pose_columns(f"final_{side}_tool", point, _POSE[:3]))
+    if record.fixture_pose is not None:
+        row.update(_pose_columns("final_fixture", record.fixture_pose[-1], _POSE))
     row["physics_s"] = time.perf_counter() - start
-    return AttemptOutcome(row=row, record=record if (flag and keep_record) else None)
+    return AttemptOutcome(row=row, record=record if (row["robot_flag"] and keep_record) else None)
 
 
 def run_block(spec: AttemptSpec, indices: list[int], keep_record: bool = True) -> list[AttemptOutcome]:
@@ -95,8 +135,6 @@ def run_block(spec: AttemptSpec, indices: list[int], keep_record: bool = True) -
 
 def summarize(rows: list[dict], task: str) -> dict:
     """Counts of a set of attempts: attempts, flagged, gt successes, false successes, modes."""
-    from .labels import FAILURE_MODES
-
     flagged = [r for r in rows if r["robot_flag"]]
     summary = {
         "task": task,
@@ -104,6 +142,11 @@ def summarize(rows: list[dict], task: str) -> dict:
         "flagged": len(flagged),
         "gt_success": sum(bool(r["gt_success"]) for r in rows),
         "false_success": sum(not r["gt_success"] for r in flagged),
+        "later_agreement_flagged": (
+            sum(r["gt_success"] == r["gt_success_later"] for r in flagged) / len(flagged)
+            if flagged
+            else float("nan")
+        ),
     }
     summary["false_success_rate"] = summary["false_success"] / len(flagged) if flagged else float("nan")
     summary["failure_modes"] = {m: sum(r["failure_mode"] == m for r in rows) for m in FAILURE_MODES[task]}

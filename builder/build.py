@@ -28,7 +28,7 @@ from .attempts import AttemptSpec, run_attempt, summarize, worker_simulator
 from .backends import running
 from .config import BuildConfig, SimulateConfig
 from .constants import ATTEMPTS_FILE, BUILD_CONFIG_FILE, EPISODE_STEPS
-from .labels import label_thresholds
+from .labels import gt_criteria, label_thresholds
 from .rollout import EpisodeRecord
 
 logger = logging.getLogger(__name__)
@@ -45,7 +45,7 @@ def simulate(cfg: SimulateConfig, progress: bool = True) -> dict:
     Returns:
         The :func:`builder.attempts.summarize` dict.
     """
-    spec = AttemptSpec(cfg.task, cfg.seed, cfg.perturbation, cfg.plan_from)
+    spec = AttemptSpec(cfg.task, cfg.seed, cfg.perturbation, cfg.plan_from, cfg.flag_mode)
     blocks = [
         list(range(i, min(i + BLOCK_SIZE, cfg.n_attempts))) for i in range(0, cfg.n_attempts, BLOCK_SIZE)
     ]
@@ -86,7 +86,8 @@ def _save_record(path: Path, record: EpisodeRecord) -> None:
 def _load_record(path: Path) -> EpisodeRecord:
     with np.load(path) as z:
         fields = {k: z[k] for k in z.files}
-    return EpisodeRecord(**{**fields, "fixture_pose": fields.get("fixture_pose")})
+    optional = {k: fields.get(k) for k in ("fixture_pose", "later_fixture_pose")}
+    return EpisodeRecord(**{**fields, **optional})
 
 
 def _read_rows(path: Path) -> list[dict]:
@@ -170,7 +171,7 @@ def _shard_unit(cfg_dict: dict, shard: int, attempts: list[int], work: str) -> d
 
         for index in attempts:
             record = _load_record(Path(work) / "physics" / f"attempt_{index:06d}.npz")
-            row = _row_labels(record, cfg.task)
+            row = _row_labels(record, cfg)
             t0, render_before = time.perf_counter(), timings["render_s"]
             labels = row["robot_flag"], row["gt_success"]
             add_episode(dataset, record, frames(record.qpos), task.description, *labels)
@@ -182,14 +183,10 @@ def _shard_unit(cfg_dict: dict, shard: int, attempts: list[int], work: str) -> d
     return timings
 
 
-def _row_labels(record: EpisodeRecord, task: str) -> dict:
-    from .labels import gt_success, robot_flag
+def _row_labels(record: EpisodeRecord, cfg: BuildConfig) -> dict:
+    from .attempts import label_record
 
-    fixture = record.fixture_pose[-1] if record.fixture_pose is not None else None
-    return {
-        "robot_flag": robot_flag(task, record.state, record.action),
-        "gt_success": gt_success(task, record.object_pose[-1], record.grasp_site[-1], fixture),
-    }
+    return label_record(cfg.task, record, cfg.flag_mode)
 
 
 # --- root handling and merge ---------------------------------------------------------------------------
@@ -240,7 +237,12 @@ def _claim_root(cfg: BuildConfig) -> None:
     meta = Path(cfg.root) / "meta"
     meta.mkdir(parents=True, exist_ok=True)
     (Path(cfg.root) / WORK_DIR).mkdir(exist_ok=True)
-    payload = {"config": cfg.to_dict(), "labels": label_thresholds(), "n_test": cfg.n_test}
+    payload = {
+        "config": cfg.to_dict(),
+        "labels": label_thresholds(),
+        "gt_criteria": gt_criteria(cfg.task),
+        "n_test": cfg.n_test,
+    }
     (meta / Path(BUILD_CONFIG_FILE).name).write_text(json.dumps(payload, indent=2, sort_keys=True))
 
 
@@ -301,7 +303,7 @@ def build(cfg: BuildConfig, progress: bool = True) -> dict:
     except OSError as err:
         raise PermissionError(f"cannot write root {root}: {err.strerror or err}") from err
     work = root / WORK_DIR
-    spec = AttemptSpec(cfg.task, cfg.seed, cfg.perturbation, cfg.plan_from)
+    spec = AttemptSpec(cfg.task, cfg.seed, cfg.perturbation, cfg.plan_from, cfg.flag_mode)
     with running(cfg.backend, cfg.workers, cfg.ray_address) as backend:
         t0 = time.perf_counter()
         rows = _run_physics(cfg, spec, work, backend, progress)

@@ -56,6 +56,12 @@ def _add_common(p: argparse.ArgumentParser) -> None:
         default="default",
         help="perturbations and plan pose: the testbed's default, or the paper's Table I exactly",
     )
+    p.add_argument(
+        "--flag",
+        choices=("loose", "strict"),
+        default=None,
+        help="strictness of the robot's success check (default: transfer loose, insertion strict)",
+    )
     p.add_argument("--no-perturb", action="store_true", help="nominal episodes, no perturbation")
     p.add_argument("--jitter-m", type=float, default=None, help="override the planar jitter half-width (m)")
     p.add_argument("--yaw-deg", type=float, default=None, help="override the yaw jitter half-width (deg)")
@@ -85,11 +91,9 @@ def _perturbation(args):
 
 
 def _plan_from(args) -> str:
-    from .config import PAPER_PLAN_FROM
+    from .config import PerturbationConfig
 
-    if args.plan_from:
-        return args.plan_from
-    return PAPER_PLAN_FROM[args.task] if args.preset == "paper" else ""
+    return args.plan_from or PerturbationConfig.preset_plan_from(args.preset, args.task)
 
 
 def _run_simulate(args) -> int:
@@ -104,6 +108,7 @@ def _run_simulate(args) -> int:
         seed=args.seed,
         perturbation=_perturbation(args),
         plan_from=_plan_from(args),
+        flag_mode=args.flag or "",
         workers=args.workers,
     )
     print(json.dumps(simulate(cfg)))
@@ -123,6 +128,7 @@ def _run_build(args) -> int:
         seed=args.seed,
         perturbation=_perturbation(args),
         plan_from=_plan_from(args),
+        flag_mode=args.flag or "",
         image_size=args.image_size,
         workers=args.workers,
         vcodec=args.vcodec,

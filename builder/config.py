@@ -8,31 +8,12 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .tasks import TASKS
+from .labels import FLAG_MODES
+from .tasks import TASKS, get_task
 
-# Table I of the paper, per task: planar jitter half-width (m), yaw jitter half-width (deg), friction range.
-TABLE_I = {
-    "transfer": {"planar_jitter_m": 0.015, "yaw_jitter_deg": 15.0, "friction_range": (0.15, 0.9)},
-    "insertion": {"planar_jitter_m": 0.005, "yaw_jitter_deg": 5.0, "friction_range": (0.15, 0.9)},
-}
-# Which object pose each controller plans from, as the paper describes it: its insertion controller
-# steers to the true (jittered) peg pose; the transfer controller plans from the nominal pose, so the
-# jitter is a real position error for it.
-PAPER_PLAN_FROM = {"transfer": "nominal", "insertion": "true"}
-# The testbed's defaults. Transfer is the paper's. For insertion the paper's configuration yields
-# almost no false successes once the MuJoCo-3 fixes make the controller work (measured: 0/100 with
-# the true-pose plan, 2/100 planning from the nominal pose), so a false-success benchmark on it has
-# no positive class. Planning from the nominal pose with 1 cm jitter gives 27% (16/59) instead, from
-# the same physical mechanism: a peg grasped off its planned point stops short of the pin.
-DEFAULT_PERTURBATION = {
-    "transfer": TABLE_I["transfer"],
-    "insertion": {**TABLE_I["insertion"], "planar_jitter_m": 0.010},
-}
-DEFAULT_PLAN_FROM = {"transfer": "nominal", "insertion": "nominal"}
 PRESETS = ("default", "paper")
-# Slip perturbation (beyond the paper): a velocity pulse on the held object during the final hold,
-# after every arm command is fixed. Control-step window and speed range per task.
-SLIP_WINDOW = {"transfer": (330, 360), "insertion": (345, 375)}
+# Slip perturbation (beyond the paper): speed range of the pulse on the held object during the final
+# hold (each task's entry in builder.tasks gives its window and direction).
 SLIP_VELOCITY_RANGE_M_S = (0.2, 0.8)
 
 
@@ -69,12 +50,12 @@ class PerturbationConfig:
     @classmethod
     def table_i(cls, task: str, slip: bool = False) -> PerturbationConfig:
         """The paper's perturbations for ``task`` (Table I)."""
-        return cls(**TABLE_I[task], slip=slip)
+        return cls(**get_task(task).table_i, slip=slip)
 
     @classmethod
     def default(cls, task: str, slip: bool = False) -> PerturbationConfig:
-        """The testbed's default perturbations for ``task`` (see ``DEFAULT_PERTURBATION``)."""
-        return cls(**DEFAULT_PERTURBATION[task], slip=slip)
+        """The testbed's default perturbations for ``task`` (its entry's ``default_perturbation``)."""
+        return cls(**get_task(task).default_perturbation, slip=slip)
 
     @classmethod
     def preset(cls, name: str, task: str, slip: bool = False) -> PerturbationConfig:
@@ -82,6 +63,14 @@ class PerturbationConfig:
         if name not in PRESETS:
             raise ValueError(f"preset must be one of {PRESETS}, got {name!r}")
         return cls.default(task, slip) if name == "default" else cls.table_i(task, slip)
+
+    @staticmethod
+    def preset_plan_from(name: str, task: str) -> str:
+        """Which object pose the controller plans from under preset ``name``."""
+        if name not in PRESETS:
+            raise ValueError(f"preset must be one of {PRESETS}, got {name!r}")
+        spec = get_task(task)
+        return spec.default_plan_from if name == "default" else spec.paper_plan_from
 
     @classmethod
     def none(cls) -> PerturbationConfig:
@@ -111,6 +100,7 @@ class SimulateConfig:
         seed: Base seed; attempt i uses SeedSequence([seed, i]).
         perturbation: How attempts are perturbed.
         plan_from: ``"nominal"`` or ``"true"``: which object pose the controller plans from.
+        flag_mode: Strictness of the robot's check, ``"loose"`` or ``"strict"``; empty: the task's.
         workers: Worker processes (0: one per CPU).
     """
 
@@ -119,6 +109,7 @@ class SimulateConfig:
     seed: int = 42
     perturbation: PerturbationConfig = field(default_factory=PerturbationConfig)
     plan_from: str = ""
+    flag_mode: str = ""
     workers: int = 0
 
     def __post_init__(self):
@@ -128,6 +119,7 @@ class SimulateConfig:
             raise ValueError(f"n_attempts must be an integer >= 1, got {self.n_attempts!r}")
         _check_seed(self.seed)
         _check_plan_from(self, self.task)
+        _check_flag_mode(self, self.task)
         _check_workers(self, self.workers)
 
 
@@ -142,6 +134,7 @@ class BuildConfig:
         seed: Base seed; attempt i uses SeedSequence([seed, i]).
         perturbation: How attempts are perturbed.
         plan_from: ``"nominal"`` or ``"true"``; empty selects the task's default.
+        flag_mode: Strictness of the robot's check, ``"loose"`` or ``"strict"``; empty: the task's.
         image_size: ``(height, width)`` of the top camera in pixels.
         workers: Worker processes (0: one per CPU).
         max_attempts: Give up after this many attempts (0: 20 per requested episode).
@@ -157,6 +150,7 @@ class BuildConfig:
     seed: int = 42
     perturbation: PerturbationConfig | None = None
     plan_from: str = ""
+    flag_mode: str = ""
     image_size: tuple[int, int] | str = (480, 640)
     workers: int = 0
     max_attempts: int = 0
@@ -174,6 +168,7 @@ class BuildConfig:
         if self.perturbation is None:
             object.__setattr__(self, "perturbation", PerturbationConfig.default(self.task))
         _check_plan_from(self, self.task)
+        _check_flag_mode(self, self.task)
         object.__setattr__(self, "image_size", _parse_image_size(self.image_size))
         _check_workers(self, self.workers)
         if self.max_attempts < 0:
@@ -240,9 +235,16 @@ def _check_seed(seed) -> None:
 
 def _check_plan_from(cfg, task: str) -> None:
     if not cfg.plan_from:
-        object.__setattr__(cfg, "plan_from", DEFAULT_PLAN_FROM[task])
+        object.__setattr__(cfg, "plan_from", get_task(task).default_plan_from)
     if cfg.plan_from not in ("nominal", "true"):
         raise ValueError(f"plan_from must be 'nominal' or 'true', got {cfg.plan_from!r}")
+
+
+def _check_flag_mode(cfg, task: str) -> None:
+    if not cfg.flag_mode:
+        object.__setattr__(cfg, "flag_mode", get_task(task).flag_mode)
+    if cfg.flag_mode not in FLAG_MODES:
+        raise ValueError(f"flag_mode must be one of {FLAG_MODES}, got {cfg.flag_mode!r}")
 
 
 def _check_workers(cfg, workers) -> None:

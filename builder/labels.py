@@ -1,11 +1,17 @@
-"""The three labels of an attempt, as pure functions of recorded arrays.
+"""The labels of an attempt, as pure functions of recorded arrays.
 
 ``robot_flag`` sees proprioception only, the kind of check a real robot's telemetry allows.
-``gt_success`` and ``failure_mode`` see privileged object poses. The split is in the signatures:
-``robot_flag`` cannot be handed an object pose.
+``outcomes``, ``gt_success`` and ``failure_mode`` see privileged object poses. The split is in the
+signatures: ``robot_flag`` cannot be handed an object pose.
+
+``gt_success`` is the conjunction of a task's :class:`Criterion` list over its ``outcomes``; the
+criteria are stored with every dataset (``gt_criteria`` in ``meta/silentfail_build.json``) and the
+outcome quantities in ``meta/attempts.parquet``, so a reader re-derives every label from the release.
 """
 
 from __future__ import annotations
+
+from dataclasses import asdict, dataclass
 
 import numpy as np
 
@@ -22,57 +28,133 @@ FLAG_MIN_RELEASE_OPENING = 0.8
 # a collision or a stall, which a robot's controller would report.
 FLAG_MAX_TRACKING_ERROR_RAD = 0.1
 FLAG_WINDOW_S = 0.5
+# How much the robot's check reads: "loose" only that the script ran to its end with every arm joint
+# tracking its command (a telemetry check that never asks what the fingers closed on); "strict" also
+# that the holding grippers were stopped by something and the releasing one is open.
+FLAG_MODES = ("loose", "strict")
 
-# --- gt_success: privileged object state ---------------------------------------------------------
-TABLE_CLEARANCE_M = 0.06  # an object whose centre is below this height rests on the table
-# Transfer: the cube must end lifted and held at the left gripper's tool point.
+# --- gt_success: privileged object state, judged at the last frame --------------------------------
+# Heights are of the object's centre above the table top (z = 0). A 4 cm cube resting on the table
+# has its centre at 2 cm, the peg or the socket at 1-2 cm; held in the air they are at 15-24 cm. An
+# object whose centre is below 6 cm rests on the table.
+TABLE_CLEARANCE_M = 0.06
+# Transfer: the cube must end lifted ...
 GT_TRANSFER_MIN_HEIGHT_M = 0.12
-GT_TRANSFER_POS_TOL_M = 0.025
-# Insertion, in the socket's frame: the peg's inner end within this distance of the pin's face ...
+# ... and in the left gripper: its centre within this distance of the left tool point. A cube held
+# anywhere between the left fingers has its centre within the finger's reach (about 5 cm, the finger
+# mesh's half-length) of the point between the fingertips; a cube held by the right gripper or on the
+# table is at least 15 cm away. How far off centre a held cube sits is recorded as the same quantity,
+# a measure of grasp quality, not of success.
+GT_TRANSFER_HOLD_RADIUS_M = 0.06
+# Insertion, in the socket's frame. The socket is a square bore (inner half-width 18 mm, four 2 mm
+# walls at 20 mm from its axis, 60 mm half-length) around a 20 mm square pin of half-length 40 mm:
+# its face is 20 mm inside the mouth. The peg is 20 mm square, 120 mm long.
 PEG_HALF_LENGTH_M = 0.06
 PIN_HALF_LENGTH_M = 0.04
 SOCKET_HALF_LENGTH_M = 0.06
+PEG_HALF_WIDTH_M = 0.01
+SOCKET_BORE_HALF_WIDTH_M = 0.018
+# The peg's inner end is inside the bore when its offset from the axis (the larger of the two axes)
+# is below the bore's half-width: inside, the walls hold it within 18 - 10 = 8 mm; a peg beside the
+# socket is at least 20 + 2 + 10 = 32 mm off. Anywhere inside the bore the peg's 20 mm end face
+# overlaps the pin's 20 mm face (by at least 12 mm), so lateral offset alone cannot miss the pin.
+GT_INSERT_LATERAL_TOL_M = SOCKET_BORE_HALF_WIDTH_M
+# Seated: the peg's end on the pin's face. Rigid faces in contact sit at a gap of 0 (MuJoCo's contact
+# penetration in these scenes: below 0.6 mm); a peg that stops short of the pin was stopped by the
+# bore's walls (a jam) and is millimetres short. 3 mm is 15% of the 20 mm from the mouth to the pin.
 GT_INSERT_DEPTH_TOL_M = 0.003
-# ... centred on the pin's face to within half its half-height, so the end bears on the pin rather
-# than on the socket's wall ...
-GT_INSERT_LATERAL_TOL_M = 0.005
-# ... with the two long axes within this angle (the socket's bore lets a seated peg tilt up to ~15
-# degrees; beyond 20 it is jammed across the mouth).
-GT_INSERT_ANGLE_TOL_DEG = 20.0
+
+
+@dataclass(frozen=True)
+class Criterion:
+    """One condition of ``gt_success``: ``outcome[column] op tolerance``.
+
+    Attributes:
+        column: Outcome quantity (an ``outcome_*`` column of the attempts table).
+        op: ``"<="`` or ``">="``.
+        tolerance: Threshold, in ``unit``.
+        unit: SI unit of the quantity.
+    """
+
+    column: str
+    op: str
+    tolerance: float
+    unit: str
+
+    def __post_init__(self):
+        """Validate the operator and the column's name."""
+        if self.op not in ("<=", ">="):
+            raise ValueError(f"op must be '<=' or '>=', got {self.op!r}")
+        if not self.column.startswith("outcome_"):
+            raise ValueError(f"column must start with 'outcome_', got {self.column!r}")
+
+    def holds(self, value: float) -> bool:
+        """Whether ``value`` meets the criterion."""
+        return bool(value <= self.tolerance) if self.op == "<=" else bool(value >= self.tolerance)
+
+    def to_dict(self) -> dict:
+        """JSON form stored as an entry of ``gt_criteria``."""
+        return asdict(self)
+
+
+CRITERIA: dict[str, tuple[Criterion, ...]] = {
+    "transfer": (
+        Criterion("outcome_object_height_m", ">=", GT_TRANSFER_MIN_HEIGHT_M, "m"),
+        Criterion("outcome_object_to_left_tool_m", "<=", GT_TRANSFER_HOLD_RADIUS_M, "m"),
+    ),
+    "insertion": (
+        Criterion("outcome_object_height_m", ">=", TABLE_CLEARANCE_M, "m"),
+        Criterion("outcome_fixture_height_m", ">=", TABLE_CLEARANCE_M, "m"),
+        Criterion("outcome_peg_lateral_m", "<=", GT_INSERT_LATERAL_TOL_M, "m"),
+        Criterion("outcome_peg_gap_m", "<=", GT_INSERT_DEPTH_TOL_M, "m"),
+    ),
+}
 
 FAILURE_MODES = {
-    "transfer": ("none", "dropped", "misplaced"),
+    # left_behind: the right gripper never lifted the cube; dropped: lifted, then on the table;
+    # in_right_gripper: the hand-over did not happen; misplaced: in the air, in neither gripper.
+    "transfer": ("none", "left_behind", "dropped", "in_right_gripper", "misplaced"),
+    # not_inserted: the peg's end is outside the bore; not_seated: inside it, short of the pin.
     "insertion": ("none", "dropped", "not_inserted", "not_seated"),
 }
 
 
-def robot_flag(task: str, state: np.ndarray, action: np.ndarray) -> bool:
+def _check_task(task: str) -> None:
+    if task not in CRITERIA:
+        raise ValueError(f"task must be one of {sorted(CRITERIA)}, got {task!r}")
+
+
+def robot_flag(task: str, state: np.ndarray, action: np.ndarray, mode: str = "strict") -> bool:
     """The robot's own success check, from joint telemetry.
 
     Args:
         task: ``"transfer"`` or ``"insertion"``.
         state: (T, 14) measured joint positions, grippers normalized (0 closed, 1 open).
         action: (T, 14) commanded joint positions.
+        mode: ``"loose"`` or ``"strict"`` (see ``FLAG_MODES``).
 
     Returns:
         True if the episode looks successful to the robot.
 
     Raises:
-        ValueError: On an unknown task or mismatched shapes.
+        ValueError: On an unknown task or mode, or mismatched shapes.
     """
+    _check_task(task)
+    if mode not in FLAG_MODES:
+        raise ValueError(f"flag mode must be one of {FLAG_MODES}, got {mode!r}")
     if state.shape != action.shape or state.ndim != 2 or state.shape[1] != 14:
         raise ValueError(f"state and action must both be (T, 14), got {state.shape} and {action.shape}")
     window = max(1, int(FLAG_WINDOW_S * FPS))
     arm = list(ARM_INDICES)
-    tracking = np.abs(state[-window:, arm] - action[-window:, arm]).max()
+    tracked = np.abs(state[-window:, arm] - action[-window:, arm]).max() <= FLAG_MAX_TRACKING_ERROR_RAD
+    if mode == "loose":
+        return bool(tracked)
     left, right = state[-1, GRIPPER_INDICES[0]], state[-1, GRIPPER_INDICES[1]]
     if task == "transfer":
         holding = left >= FLAG_MIN_HOLD_OPENING and right >= FLAG_MIN_RELEASE_OPENING
-    elif task == "insertion":
-        holding = left >= FLAG_MIN_HOLD_OPENING and right >= FLAG_MIN_HOLD_OPENING
     else:
-        raise ValueError(f"task must be 'transfer' or 'insertion', got {task!r}")
-    return bool(holding and tracking <= FLAG_MAX_TRACKING_ERROR_RAD)
+        holding = left >= FLAG_MIN_HOLD_OPENING and right >= FLAG_MIN_HOLD_OPENING
+    return bool(holding and tracked)
 
 
 def _rotation(quat: np.ndarray) -> np.ndarray:
@@ -98,8 +180,9 @@ def peg_in_socket(peg_pose: np.ndarray, socket_pose: np.ndarray) -> tuple[float,
 
     Returns:
         ``(gap_m, lateral_m, angle_deg)``: distance along the socket axis from the pin's face to the
-        peg's inner end (positive: short of the pin; negative: pressed past it), the end's distance from
-        the socket axis, and the angle between the two long axes.
+        peg's inner end (positive: short of the pin; negative: pressed past it), the end's offset from
+        the socket axis (the larger of its two components, since the bore is square), and the angle
+        between the two long axes.
     """
     rot = _rotation(socket_pose[3:])
     centre = rot.T @ (np.asarray(peg_pose[:3], dtype=float) - np.asarray(socket_pose[:3], dtype=float))
@@ -108,60 +191,100 @@ def peg_in_socket(peg_pose: np.ndarray, socket_pose: np.ndarray) -> tuple[float,
     axis = axis * (side if axis[0] >= 0 else -side)  # the axis pointing from the socket out to the peg
     end = centre - PEG_HALF_LENGTH_M * axis
     gap = side * end[0] - PIN_HALF_LENGTH_M
-    lateral = float(np.hypot(end[1], end[2]))
+    lateral = float(max(abs(end[1]), abs(end[2])))
     angle = float(np.rad2deg(np.arccos(min(1.0, abs(axis[0])))))
     return float(gap), lateral, angle
 
 
-def failure_mode(
-    task: str, object_pose: np.ndarray, grasp_site: np.ndarray, fixture_pose: np.ndarray | None = None
-) -> str:
-    """Classify the final privileged state; ``"none"`` means the task succeeded.
+def outcomes(
+    task: str, object_pose: np.ndarray, tool_points: np.ndarray, fixture_pose: np.ndarray | None = None
+) -> dict[str, float]:
+    """The outcome quantities ``gt_success`` thresholds, from the final privileged state (SI units).
 
     Args:
         task: ``"transfer"`` or ``"insertion"``.
         object_pose: (7,) final pose of the manipulated object (cube or peg).
-        grasp_site: (3,) final tool point of the receiving gripper (transfer: left).
+        tool_points: (2, 3) final tool points of the left and the right gripper (m).
         fixture_pose: (7,) final socket pose (insertion only).
 
     Returns:
-        One of ``FAILURE_MODES[task]``.
+        ``{column: value}`` for every criterion column of ``CRITERIA[task]``.
 
     Raises:
         ValueError: On an unknown task or a missing socket pose for insertion.
     """
+    _check_task(task)
     object_pose = np.asarray(object_pose, dtype=float)
+    tool_points = np.asarray(tool_points, dtype=float).reshape(2, 3)
     if task == "transfer":
-        if object_pose[2] < TABLE_CLEARANCE_M:
-            return "dropped"
-        off = float(np.linalg.norm(object_pose[:3] - np.asarray(grasp_site, dtype=float)))
-        if object_pose[2] < GT_TRANSFER_MIN_HEIGHT_M or off > GT_TRANSFER_POS_TOL_M:
-            return "misplaced"
-        return "none"
-    if task == "insertion":
-        if fixture_pose is None:
-            raise ValueError("insertion needs the socket's final pose")
-        fixture_pose = np.asarray(fixture_pose, dtype=float)
-        if min(object_pose[2], fixture_pose[2]) < TABLE_CLEARANCE_M:
-            return "dropped"
-        gap, lateral, angle = peg_in_socket(object_pose, fixture_pose)
-        if gap > SOCKET_HALF_LENGTH_M - PIN_HALF_LENGTH_M:
-            return "not_inserted"  # the peg's end has not entered the socket's mouth
-        if (
-            gap > GT_INSERT_DEPTH_TOL_M
-            or lateral > GT_INSERT_LATERAL_TOL_M
-            or angle > GT_INSERT_ANGLE_TOL_DEG
-        ):
-            return "not_seated"
-        return "none"
-    raise ValueError(f"task must be 'transfer' or 'insertion', got {task!r}")
+        return {
+            "outcome_object_height_m": float(object_pose[2]),
+            "outcome_object_to_left_tool_m": float(np.linalg.norm(object_pose[:3] - tool_points[0])),
+        }
+    if fixture_pose is None:
+        raise ValueError("insertion needs the socket's final pose")
+    fixture_pose = np.asarray(fixture_pose, dtype=float)
+    gap, lateral, _ = peg_in_socket(object_pose, fixture_pose)
+    return {
+        "outcome_object_height_m": float(object_pose[2]),
+        "outcome_fixture_height_m": float(fixture_pose[2]),
+        "outcome_peg_lateral_m": lateral,
+        "outcome_peg_gap_m": gap,
+    }
 
 
-def gt_success(
-    task: str, object_pose: np.ndarray, grasp_site: np.ndarray, fixture_pose: np.ndarray | None = None
-) -> bool:
-    """True when the final object pose is at its target (see :func:`failure_mode` for arguments)."""
-    return failure_mode(task, object_pose, grasp_site, fixture_pose) == "none"
+def gt_success(task: str, outcome: dict[str, float]) -> bool:
+    """The conjunction of ``CRITERIA[task]`` over an :func:`outcomes` dict."""
+    _check_task(task)
+    return all(c.holds(outcome[c.column]) for c in CRITERIA[task])
+
+
+def failure_mode(
+    task: str,
+    object_pose: np.ndarray,
+    tool_points: np.ndarray,
+    fixture_pose: np.ndarray | None = None,
+    max_object_height_m: float | None = None,
+) -> str:
+    """Name what happened, from the final privileged state; ``"none"`` means ``gt_success``.
+
+    Args:
+        task: ``"transfer"`` or ``"insertion"``.
+        object_pose: (7,) final pose of the manipulated object.
+        tool_points: (2, 3) final left and right tool points (m).
+        fixture_pose: (7,) final socket pose (insertion only).
+        max_object_height_m: Highest the object's centre rose during the episode (transfer: tells a
+            cube left on the table from one dropped); None takes the final height.
+
+    Returns:
+        One of ``FAILURE_MODES[task]``.
+    """
+    outcome = outcomes(task, object_pose, tool_points, fixture_pose)
+    if gt_success(task, outcome):
+        return "none"
+    height = outcome["outcome_object_height_m"]
+    if task == "transfer":
+        peak = height if max_object_height_m is None else max(height, max_object_height_m)
+        if peak < TABLE_CLEARANCE_M:
+            return "left_behind"
+        if height < TABLE_CLEARANCE_M:
+            return "dropped"
+        to_right = float(np.linalg.norm(np.asarray(object_pose[:3], dtype=float) - tool_points[1]))
+        return "in_right_gripper" if to_right <= GT_TRANSFER_HOLD_RADIUS_M else "misplaced"
+    if min(height, outcome["outcome_fixture_height_m"]) < TABLE_CLEARANCE_M:
+        return "dropped"
+    if (
+        outcome["outcome_peg_lateral_m"] > GT_INSERT_LATERAL_TOL_M
+        or outcome["outcome_peg_gap_m"] > SOCKET_HALF_LENGTH_M - PIN_HALF_LENGTH_M
+    ):
+        return "not_inserted"
+    return "not_seated"
+
+
+def gt_criteria(task: str) -> list[dict]:
+    """``CRITERIA[task]`` in the JSON form stored as ``gt_criteria`` with every dataset."""
+    _check_task(task)
+    return [c.to_dict() for c in CRITERIA[task]]
 
 
 def label_thresholds() -> dict[str, float]:

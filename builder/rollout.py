@@ -24,12 +24,14 @@ from .constants import (
     normalize_gripper,
     unnormalize_gripper,
 )
-from .controllers import ArmTrajectory, plan_insertion, plan_transfer
+from .controllers import ArmTrajectory
 from .perturb import EpisodeSetup, apply_friction, place_objects
 from .scenes import DEFAULT_TIMESTEP_S, load_scene
 from .tasks import Task
 
 SUBSTEPS = 10  # 2 ms physics steps per 20 ms control step
+# Control steps of unrecorded hold after the last frame (2 s) before the label is judged a second time.
+SETTLE_STEPS = 100
 # Friction coefficient of the object's contacts from the slip step on: low enough that a push of
 # 0.2-0.8 m/s moves the 50 g object in the grip, high enough that the grip mostly keeps it (at 0.1
 # most objects drop, and a drop closes the gripper, which the robot's own check catches).
@@ -56,8 +58,11 @@ class EpisodeRecord:
         qpos: (T, nq) full joint-scene qpos at each frame, used only to re-render the frame.
         object_pose: (T + 1, 7) manipulated object's position (m) and quaternion, frames then final.
         fixture_pose: (T + 1, 7) the socket's pose, or None.
-        grasp_site: (T + 1, 3) tool point of the receiving gripper (m), between its fingertips: the
-            left gripper in transfer, the right (peg) gripper in insertion.
+        tool_points: (T + 1, 2, 3) tool points of the left and the right gripper (m), each the point
+            between its fingertips.
+        later_object_pose, later_tool_points, later_fixture_pose: the same after ``SETTLE_STEPS`` more
+            control steps of unrecorded hold with the final commands, (7,), (2, 3) and (7,) or None:
+            the label judged there tells whether the outcome had settled when the episode ended.
     """
 
     state: np.ndarray
@@ -67,7 +72,10 @@ class EpisodeRecord:
     qpos: np.ndarray
     object_pose: np.ndarray
     fixture_pose: np.ndarray | None
-    grasp_site: np.ndarray
+    tool_points: np.ndarray
+    later_object_pose: np.ndarray
+    later_tool_points: np.ndarray
+    later_fixture_pose: np.ndarray | None
 
 
 class Robot:
@@ -195,7 +203,6 @@ class Simulator:
             )
             for model, robot in ((self.ee_model, self.ee_robot), (self.joint_model, self.joint_robot))
         }
-        self._receiver = "left" if task.name == "transfer" else "right"
 
     def privileged_pose(
         self, model: mujoco.MjModel, data: mujoco.MjData
@@ -203,21 +210,21 @@ class Simulator:
         """The simulator state the labels read, in either scene (``ee_model`` or ``joint_model``).
 
         Returns:
-            The object's pose (7,: position, quaternion), the receiving gripper's tool point (3,) and
-            the fixture's pose (7,), or None for a task without a fixture.
+            The object's pose (7,: position, quaternion), the left and right tool points (2, 3) and the
+            fixture's pose (7,), or None for a task without a fixture.
         """
         robot, object_body, fixture_body = self._privileged[id(model)]
         object_pose = np.r_[data.xpos[object_body], data.xquat[object_body]]
         fixture_pose = None
         if fixture_body is not None:
             fixture_pose = np.r_[data.xpos[fixture_body], data.xquat[fixture_body]]
-        return object_pose, robot.tool_point(data, self._receiver), fixture_pose
+        tools = np.stack([robot.tool_point(data, "left"), robot.tool_point(data, "right")])
+        return object_pose, tools, fixture_pose
 
     def plan(self, setup: EpisodeSetup, left_start: np.ndarray, right_start: np.ndarray):
         """The controller's trajectories for this attempt, from the pose it plans from."""
-        if self.task.name == "transfer":
-            return plan_transfer(left_start, right_start, np.array(setup.plan_xyz))
-        return plan_insertion(left_start, right_start, np.array(setup.plan_xyz), np.array(setup.fixture_xyz))
+        fixture = None if setup.fixture_xyz is None else np.array(setup.fixture_xyz)
+        return self.task.planner(left_start, right_start, np.array(setup.plan_xyz), fixture)
 
     def end_effector_pass(self, setup: EpisodeSetup, observe: Observer | None = None) -> np.ndarray:
         """Run the scripted controller through the mocap welds.
@@ -285,12 +292,12 @@ class Simulator:
         n = EPISODE_STEPS
         state, velocity, effort = np.empty((n, 14)), np.empty((n, 14)), np.empty((n, 14))
         qpos = np.empty((n, model.nq))
-        object_pose, grasp_site = np.empty((n + 1, 7)), np.empty((n + 1, 3))
+        object_pose, tool_points = np.empty((n + 1, 7)), np.empty((n + 1, 2, 3))
         fixture_pose = np.empty((n + 1, 7)) if task.fixture_body is not None else None
         object_dof = model.joint(task.object_joint).dofadr[0]
 
         def record_privileged(i: int) -> None:
-            object_pose[i], grasp_site[i], fixture = self.privileged_pose(model, data)
+            object_pose[i], tool_points[i], fixture = self.privileged_pose(model, data)
             if fixture_pose is not None:
                 fixture_pose[i] = fixture
 
@@ -323,6 +330,10 @@ class Simulator:
                 observe(model, data)
         mujoco.mj_forward(model, data)
         record_privileged(n)
+        # The unrecorded hold: the last commands stay in data.ctrl.
+        mujoco.mj_step(model, data, nstep=SUBSTEPS * SETTLE_STEPS)
+        mujoco.mj_forward(model, data)
+        later_object, later_tools, later_fixture = self.privileged_pose(model, data)
         return EpisodeRecord(
             state=state,
             velocity=velocity,
@@ -331,7 +342,10 @@ class Simulator:
             qpos=qpos,
             object_pose=object_pose,
             fixture_pose=fixture_pose,
-            grasp_site=grasp_site,
+            tool_points=tool_points,
+            later_object_pose=later_object,
+            later_tool_points=later_tools,
+            later_fixture_pose=later_fixture,
         )
 
     def run(self, setup: EpisodeSetup) -> EpisodeRecord:

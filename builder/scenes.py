@@ -8,7 +8,8 @@ Two scene kinds exist per task, as in ACT's generator:
   replayed here and recorded.
 
 The asset files are read unchanged; what we alter is applied to the compiled model in
-:func:`apply_mujoco3_fixes`, so the changes are visible in one place.
+:func:`apply_fixes`, so the changes are visible in one place. Which files and fixes a task uses is
+part of its entry in :mod:`builder.tasks`.
 """
 
 from __future__ import annotations
@@ -21,12 +22,6 @@ import numpy as np
 
 SceneKind = Literal["ee", "joint"]
 
-_SCENE_FILES = {
-    ("transfer", "ee"): "bimanual_viperx_end_effector_transfer_cube.xml",
-    ("transfer", "joint"): "bimanual_viperx_transfer_cube.xml",
-    ("insertion", "ee"): "bimanual_viperx_end_effector_insertion.xml",
-    ("insertion", "joint"): "bimanual_viperx_insertion.xml",
-}
 
 # MuJoCo 3.0 corrected efc_diagApprox for weld constraints, which made the rotational rows of the
 # mocap welds about 400x softer than under 2.3.7 (the inverse weights are 589.65 rotational against
@@ -57,25 +52,48 @@ def assets_dir():
     return root
 
 
+# MuJoCo's default contact model is a pyramidal friction cone with impratio 1, under which friction
+# constraints are as soft as normal ones: a held object creeps under gravity or a steady push (over 2 s
+# of hold, 0.8 cm/s for held cubes; 20 of 30 seated pegs backed out of the socket). Elliptic cones with
+# a high impratio make friction stiff relative to the normal force, MuJoCo's recommendation for
+# grasping (Menagerie's system-identified ALOHA uses elliptic cones with impratio 10); 100 measured
+# steadier here: 94% of insertion labels unchanged after 2 s more hold, against 88% at 10.
+CONTACT_IMPRATIO = 100.0
+
+FIXES = frozenset({"weld_torquescale", "no_multiccd", "elliptic_cone"})
+# The two fixes that restore MuJoCo 2.3.7's behaviour for ACT's controllers.
 MUJOCO3_FIXES = frozenset({"weld_torquescale", "no_multiccd"})
 
 
-def apply_mujoco3_fixes(model: mujoco.MjModel, fixes: frozenset[str] = MUJOCO3_FIXES) -> None:
-    """Restore the contact and weld behaviour the scripted ALOHA controllers were tuned on (in place).
+def apply_fixes(model: mujoco.MjModel, fixes: frozenset[str]) -> None:
+    """Apply the named fixes to a compiled ALOHA scene (in place); each is measured on its own.
 
     Args:
         model: A compiled ALOHA scene.
-        fixes: Which fixes to apply (all by default; a subset only to measure each one's effect).
+        fixes: A subset of ``FIXES``; a task's own set is ``Task.physics_fixes``.
+
+    Raises:
+        ValueError: On an unknown fix name.
     """
+    unknown = set(fixes) - FIXES
+    if unknown:
+        raise ValueError(f"fixes must be a subset of {sorted(FIXES)}, got unknown {sorted(unknown)}")
     if "weld_torquescale" in fixes:
         welds = np.flatnonzero(model.eq_type == mujoco.mjtEq.mjEQ_WELD)
         model.eq_data[welds, _WELD_TORQUESCALE_INDEX] = WELD_TORQUESCALE
     # MuJoCo 3.8 enabled multi-point CCD for mesh contacts by default (up to 4 contact points); the
-    # replayed peg then stops 0.2-1.5 mm short of the pin. Disabling it restores the contact model
-    # of the earlier releases. Older 3.x releases have no such flag (multi-CCD was opt-in there).
+    # replayed peg then stops 0.2-1.5 mm short of the pin, and with the contact fix below 7 of 20
+    # nominal pegs jam at the socket's mouth: a grasp held rigidly at several points cannot let the
+    # peg align with the bore. Transfer keeps multi-CCD: with one contact point per (mesh) finger a
+    # held cube pivots about the line through the two points and creeps out of the fingers at 0.5-0.9
+    # cm/s; with several points per finger it does not move (0.00 cm/s over 2 s of hold). Older 3.x
+    # releases have no such flag (multi-CCD was opt-in there).
     multiccd = getattr(mujoco.mjtDisableBit, "mjDSBL_MULTICCD", None)
     if "no_multiccd" in fixes and multiccd is not None:
         model.opt.disableflags |= int(multiccd)
+    if "elliptic_cone" in fixes:
+        model.opt.cone = mujoco.mjtCone.mjCONE_ELLIPTIC
+        model.opt.impratio = CONTACT_IMPRATIO
 
 
 def load_scene(task: str, kind: SceneKind, fixes: bool | frozenset[str] = True) -> mujoco.MjModel:
@@ -84,7 +102,7 @@ def load_scene(task: str, kind: SceneKind, fixes: bool | frozenset[str] = True) 
     Args:
         task: ``"transfer"`` or ``"insertion"``.
         kind: ``"ee"`` (mocap-driven) or ``"joint"`` (position-actuated).
-        fixes: Apply :func:`apply_mujoco3_fixes` (True), none of them (False), or the named subset.
+        fixes: The task's own fixes (True), none (False), or the named subset of ``FIXES``.
             Anything but True only serves to measure what the fixes change.
 
     Returns:
@@ -93,12 +111,13 @@ def load_scene(task: str, kind: SceneKind, fixes: bool | frozenset[str] = True) 
     Raises:
         ValueError: If the task or kind is unknown.
     """
-    if (task, kind) not in _SCENE_FILES:
-        raise ValueError(
-            f"no scene for task={task!r}, kind={kind!r}; tasks: transfer, insertion; kinds: ee, joint"
-        )
-    path = assets_dir() / _SCENE_FILES[(task, kind)]
+    from .tasks import get_task
+
+    if kind not in ("ee", "joint"):
+        raise ValueError(f"kind must be 'ee' or 'joint', got {kind!r}")
+    spec = get_task(task)
+    path = assets_dir() / spec.scene_files[kind]
     model = mujoco.MjModel.from_xml_path(str(path))
     if fixes:
-        apply_mujoco3_fixes(model, MUJOCO3_FIXES if fixes is True else frozenset(fixes))
+        apply_fixes(model, spec.physics_fixes if fixes is True else frozenset(fixes))
     return model

@@ -1,14 +1,20 @@
-"""The two ALOHA tasks: which bodies they use, how they place objects, and where the target is.
+"""The two ALOHA tasks, each one entry holding every fact of its own.
 
-A task holds no state: every pose is passed in or returned. The privileged target geometry lives
-here and is read only by :mod:`builder.labels` through recorded arrays.
+A task's entry names its scene files and the physics fixes they need, its bodies, how it places its
+objects, its planner, which gripper receives the object, its slip, its perturbation presets, how
+strict the robot's check is, and (through :mod:`builder.labels`) its success criteria and failure
+modes. Adding a task is one new entry here (plus its planner and its outcome geometry). A task holds
+no state: every pose is passed in or returned.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
+from . import controllers, labels
 
 # Table-top height of the objects' centres at the start (m), as in ACT's pose samplers.
 OBJECT_Z_M = 0.05
@@ -16,35 +22,64 @@ OBJECT_Z_M = 0.05
 
 @dataclass(frozen=True)
 class Task:
-    """One ALOHA task: body names and the nominal placement ranges of its objects.
+    """One ALOHA task.
 
     Attributes:
         name: Task key used on the CLI and in the dataset.
         description: The natural-language task string stored in every frame.
+        scene_files: gym-aloha XML file per scene kind (``"ee"``, ``"joint"``).
+        physics_fixes: Names of the fixes of :func:`builder.scenes.apply_fixes` this task's scenes get.
         object_body: The manipulated (red) object, the one that is perturbed.
         object_joint: Its free joint.
         object_geoms: Its collision geoms, whose contacts the friction perturbation governs.
         object_x_range_m: Nominal x range of the manipulated object's centre.
         object_y_range_m: Nominal y range of the manipulated object's centre.
+        planner: ``planner(left_start, right_start, object_xyz, fixture_xyz)`` -> (left, right)
+            :class:`builder.controllers.ArmTrajectory`.
+        flag_mode: Default strictness of the robot's check (``labels.FLAG_MODES``).
+        table_i: The paper's perturbations (Table I): planar_jitter_m, yaw_jitter_deg, friction_range.
+        default_perturbation: The testbed's default perturbations (same keys).
+        paper_plan_from: Which object pose the paper's controller plans from.
+        default_plan_from: Which pose the testbed's controller plans from.
+        slip_window: ``(first, last)`` control steps of the slip pulse, in the final hold.
+        slip_direction: World-frame unit direction of the slip pulse on the held object.
         fixture_body: The second object (the socket) or None.
         fixture_joint: Its free joint, or None.
         fixture_x_range_m: Nominal x range of the fixture's centre.
         fixture_y_range_m: Nominal y range of the fixture's centre.
-        slip_direction: World-frame unit direction of the slip pulse on the held object.
     """
 
     name: str
     description: str
+    scene_files: dict[str, str]
+    physics_fixes: frozenset[str]
     object_body: str
     object_joint: str
     object_geoms: tuple[str, ...]
     object_x_range_m: tuple[float, float]
     object_y_range_m: tuple[float, float]
+    planner: Callable
+    flag_mode: str
+    table_i: dict
+    default_perturbation: dict
+    paper_plan_from: str
+    default_plan_from: str
+    slip_window: tuple[int, int]
+    slip_direction: tuple[float, float, float] = (0.0, 0.0, -1.0)
     fixture_body: str | None = None
     fixture_joint: str | None = None
     fixture_x_range_m: tuple[float, float] = (0.0, 0.0)
     fixture_y_range_m: tuple[float, float] = (0.0, 0.0)
-    slip_direction: tuple[float, float, float] = (0.0, 0.0, -1.0)
+
+    @property
+    def criteria(self) -> tuple[labels.Criterion, ...]:
+        """The conditions whose conjunction is ``gt_success``."""
+        return labels.CRITERIA[self.name]
+
+    @property
+    def failure_modes(self) -> tuple[str, ...]:
+        """The names :func:`builder.labels.failure_mode` can give."""
+        return labels.FAILURE_MODES[self.name]
 
     def sample_nominal_layout(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """Draw the nominal (unperturbed) object positions for one episode.
@@ -66,28 +101,70 @@ def _uniform_xy(rng: np.random.Generator, x_range, y_range) -> np.ndarray:
     return np.array([rng.uniform(*x_range), rng.uniform(*y_range), OBJECT_Z_M])
 
 
+def _plan_transfer(left_start, right_start, object_xyz, fixture_xyz):
+    return controllers.plan_transfer(left_start, right_start, object_xyz)
+
+
 TRANSFER = Task(
     name="transfer",
     description="Pick up the red cube with the right arm and hand it over to the left arm.",
+    scene_files={
+        "ee": "bimanual_viperx_end_effector_transfer_cube.xml",
+        "joint": "bimanual_viperx_transfer_cube.xml",
+    },
+    # Multi-point CCD stays on (MuJoCo 3.8's default): with one contact point per finger the held cube
+    # pivots about the line through the two points and creeps out of the fingers (see scenes.py).
+    physics_fixes=frozenset({"weld_torquescale", "elliptic_cone"}),
     object_body="box",
     object_joint="red_box_joint",
     object_geoms=("red_box",),
     object_x_range_m=(0.0, 0.2),
     object_y_range_m=(0.4, 0.6),
+    planner=_plan_transfer,
+    # The paper's regime: execution failures (a cube dropped or never handed over) that a loose,
+    # telemetry-only check accepts because every arm joint tracked its command to the end.
+    flag_mode="loose",
+    table_i={"planar_jitter_m": 0.015, "yaw_jitter_deg": 15.0, "friction_range": (0.15, 0.9)},
+    # Wider than Table I: once the grasp holds (no creep), Table I's jitter drops 3-8% of the cubes,
+    # below a useful positive class; 2.5 cm / 20 degrees drops or misses about 27% (measured over
+    # attempts 0-39 of seed 42 with `silentfail simulate`).
+    default_perturbation={"planar_jitter_m": 0.025, "yaw_jitter_deg": 20.0, "friction_range": (0.15, 0.9)},
+    # The transfer controller plans from the nominal pose, so the jitter is a real position error.
+    paper_plan_from="nominal",
+    default_plan_from="nominal",
+    slip_window=(330, 360),
 )
+
 
 INSERTION = Task(
     name="insertion",
     description="Pick up the red peg and the blue socket, and insert the peg into the socket in mid-air.",
+    scene_files={
+        "ee": "bimanual_viperx_end_effector_insertion.xml",
+        "joint": "bimanual_viperx_insertion.xml",
+    },
+    physics_fixes=frozenset({"weld_torquescale", "no_multiccd", "elliptic_cone"}),
     object_body="peg",
     object_joint="red_peg_joint",
     object_geoms=("red_peg",),
     object_x_range_m=(0.1, 0.2),
     object_y_range_m=(0.4, 0.6),
-    fixture_body="socket",
-    fixture_joint="blue_socket_joint",
+    planner=controllers.plan_insertion,
+    # The subtle regime: both grippers hold something, and the failure is a peg that is not seated.
+    flag_mode="strict",
+    table_i={"planar_jitter_m": 0.005, "yaw_jitter_deg": 5.0, "friction_range": (0.15, 0.9)},
+    # With settled contacts the controller seats every peg at Table I's jitter, and at 1 cm / 5 degrees
+    # planning from the nominal pose (0 of 40 fail); 2 cm / 10 degrees jams about 20% of the pegs.
+    default_perturbation={"planar_jitter_m": 0.020, "yaw_jitter_deg": 10.0, "friction_range": (0.15, 0.9)},
+    # The paper's insertion controller steers to the true (jittered) peg pose; ours plans from the
+    # nominal one, so a peg grasped off its planned point is a real error.
+    paper_plan_from="true",
+    default_plan_from="nominal",
+    slip_window=(345, 375),
     # The slip pushes the seated peg back out along its own axis, through the right gripper's fingers.
     slip_direction=(1.0, 0.0, 0.0),
+    fixture_body="socket",
+    fixture_joint="blue_socket_joint",
     fixture_x_range_m=(-0.2, -0.1),
     fixture_y_range_m=(0.4, 0.6),
 )

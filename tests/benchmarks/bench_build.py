@@ -177,7 +177,7 @@ def attempt_setup(cfg: BuildConfig, index: int) -> EpisodeSetup:
     """The :class:`builder.perturb.EpisodeSetup` of attempt ``index``, drawn as ``run_attempt`` draws it."""
     from builder.attempts import AttemptSpec
 
-    return AttemptSpec(cfg.task, cfg.seed, cfg.perturbation, cfg.plan_from).setup(index)
+    return AttemptSpec(cfg.task, cfg.seed, cfg.perturbation, cfg.plan_from, cfg.flag_mode).setup(index)
 
 
 # --- floor ------------------------------------------------------------------------------------------

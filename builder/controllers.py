@@ -135,9 +135,13 @@ def plan_transfer(left_start: np.ndarray, right_start: np.ndarray, cube_xyz: np.
     return interpolate(left), interpolate(right)
 
 
-# The right gripper carries the peg this much higher than the socket's centre line (m), as in ACT,
-# because the two grippers grasp their objects at different heights.
-INSERTION_LIFT_RIGHT_M = 0.00715
+# The right gripper carries the peg this much higher than the socket's centre line (m), because the two
+# grippers grasp their objects at different heights. ACT's 7.15 mm was set for MuJoCo 2's single-point
+# finger contacts; with multi-point contacts a grasped peg hangs lower in the fingers, and at 7.15 mm its
+# centre line met the socket's 2-17 mm low (7 of 20 nominal pegs struck the bore's lower wall). With 15
+# mm it meets the socket's centre line 1.4 mm high on average (nominal attempts 0-19 of seed 42), well
+# inside the bore's 8 mm of clearance.
+INSERTION_LIFT_RIGHT_M = 0.015
 
 
 def plan_insertion(

@@ -59,10 +59,11 @@ SOCKET_BORE_HALF_WIDTH_M = 0.018
 # socket is at least 20 + 2 + 10 = 32 mm off. Anywhere inside the bore the peg's 20 mm end face
 # overlaps the pin's 20 mm face (by at least 12 mm), so lateral offset alone cannot miss the pin.
 GT_INSERT_LATERAL_TOL_M = SOCKET_BORE_HALF_WIDTH_M
-# Seated: the peg's end on the pin's face. Rigid faces in contact sit at a gap of 0 (MuJoCo's contact
-# penetration in these scenes: below 0.6 mm); a peg that stops short of the pin was stopped by the
-# bore's walls (a jam) and is millimetres short. 3 mm is 15% of the 20 mm from the mouth to the pin.
-GT_INSERT_DEPTH_TOL_M = 0.003
+# Seated: the peg's end on the pin's face, which is ACT's own success condition (the peg touches the
+# pin). Rigid faces in contact sit at a gap of 0 less the contact's penetration (below 0.6 mm in these
+# scenes, measured over nominal episodes); any larger gap is air between the peg and the pin, a peg the
+# bore's walls stopped short. 1 mm admits the penetration and nothing else.
+GT_INSERT_DEPTH_TOL_M = 0.001
 
 
 @dataclass(frozen=True)

@@ -57,12 +57,11 @@ def assets_dir():
 # of hold, 0.8 cm/s for held cubes; 20 of 30 seated pegs backed out of the socket). Elliptic cones with
 # a high impratio make friction stiff relative to the normal force, MuJoCo's recommendation for
 # grasping (Menagerie's system-identified ALOHA uses elliptic cones with impratio 10); 100 measured
-# steadier here: 94% of insertion labels unchanged after 2 s more hold, against 88% at 10.
+# steadier here (with one contact point per finger: 94% of insertion labels unchanged after 2 s more
+# hold, against 88% at 10).
 CONTACT_IMPRATIO = 100.0
 
 FIXES = frozenset({"weld_torquescale", "no_multiccd", "elliptic_cone"})
-# The two fixes that restore MuJoCo 2.3.7's behaviour for ACT's controllers.
-MUJOCO3_FIXES = frozenset({"weld_torquescale", "no_multiccd"})
 
 
 def apply_fixes(model: mujoco.MjModel, fixes: frozenset[str]) -> None:
@@ -81,13 +80,14 @@ def apply_fixes(model: mujoco.MjModel, fixes: frozenset[str]) -> None:
     if "weld_torquescale" in fixes:
         welds = np.flatnonzero(model.eq_type == mujoco.mjtEq.mjEQ_WELD)
         model.eq_data[welds, _WELD_TORQUESCALE_INDEX] = WELD_TORQUESCALE
-    # MuJoCo 3.8 enabled multi-point CCD for mesh contacts by default (up to 4 contact points); the
-    # replayed peg then stops 0.2-1.5 mm short of the pin, and with the contact fix below 7 of 20
-    # nominal pegs jam at the socket's mouth: a grasp held rigidly at several points cannot let the
-    # peg align with the bore. Transfer keeps multi-CCD: with one contact point per (mesh) finger a
-    # held cube pivots about the line through the two points and creeps out of the fingers at 0.5-0.9
-    # cm/s; with several points per finger it does not move (0.00 cm/s over 2 s of hold). Older 3.x
-    # releases have no such flag (multi-CCD was opt-in there).
+    # MuJoCo 3.8 turned multi-point CCD on by default for mesh contacts (up to 4 contact points). With
+    # ACT's controllers and MuJoCo's default contact model the replayed peg then stops 0.2-1.5 mm short
+    # of the pin, and disabling multi-CCD restored the earlier behaviour. No task uses this fix any more:
+    # with one contact point per (mesh) finger a held object pivots about the line through the two
+    # points, so a held cube creeps out of the fingers at 0.5-0.9 cm/s and the socket slides along the
+    # peg in the left gripper at 1-2 mm/s (labels flip after the episode ends); with several points per
+    # finger neither moves. It stays here so tests/benchmarks/verify_fixes.py can measure it. Older
+    # 3.x releases have no such flag (multi-CCD was opt-in there).
     multiccd = getattr(mujoco.mjtDisableBit, "mjDSBL_MULTICCD", None)
     if "no_multiccd" in fixes and multiccd is not None:
         model.opt.disableflags |= int(multiccd)

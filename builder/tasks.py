@@ -112,7 +112,7 @@ TRANSFER = Task(
         "ee": "bimanual_viperx_end_effector_transfer_cube.xml",
         "joint": "bimanual_viperx_transfer_cube.xml",
     },
-    # Multi-point CCD stays on (MuJoCo 3.8's default): with one contact point per finger the held cube
+    # Multi-point CCD stays on (MuJoCo 3.8's default): with one contact point per finger a held object
     # pivots about the line through the two points and creeps out of the fingers (see scenes.py).
     physics_fixes=frozenset({"weld_torquescale", "elliptic_cone"}),
     object_body="box",
@@ -143,7 +143,7 @@ INSERTION = Task(
         "ee": "bimanual_viperx_end_effector_insertion.xml",
         "joint": "bimanual_viperx_insertion.xml",
     },
-    physics_fixes=frozenset({"weld_torquescale", "no_multiccd", "elliptic_cone"}),
+    physics_fixes=frozenset({"weld_torquescale", "elliptic_cone"}),
     object_body="peg",
     object_joint="red_peg_joint",
     object_geoms=("red_peg",),
@@ -153,8 +153,10 @@ INSERTION = Task(
     # The subtle regime: both grippers hold something, and the failure is a peg that is not seated.
     flag_mode="strict",
     table_i={"planar_jitter_m": 0.005, "yaw_jitter_deg": 5.0, "friction_range": (0.15, 0.9)},
-    # With settled contacts the controller seats every peg at Table I's jitter, and at 1 cm / 5 degrees
-    # planning from the nominal pose (0 of 40 fail); 2 cm / 10 degrees jams about 20% of the pegs.
+    # Planning from the nominal pose, the grippers close on the peg and the socket off their planned
+    # points by up to the jitter, and the controller's meeting distance is then off by as much: at 2 cm /
+    # 10 degrees 40% of the pegs stop inside the bore short of the pin (32 of attempts 0-79 of seed 42,
+    # `silentfail simulate`). At 1 cm / 5 degrees none did (0 of 40) before the multi-point contacts.
     default_perturbation={"planar_jitter_m": 0.020, "yaw_jitter_deg": 10.0, "friction_range": (0.15, 0.9)},
     # The paper's insertion controller steers to the true (jittered) peg pose; ours plans from the
     # nominal one, so a peg grasped off its planned point is a real error.

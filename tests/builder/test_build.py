@@ -11,9 +11,11 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
+from builder.attempts import AttemptSpec, run_attempt
 from builder.build import build
-from builder.config import BuildConfig
-from builder.constants import ATTEMPTS_FILE, EPISODE_STEPS, JOINT_NAMES
+from builder.config import BuildConfig, PerturbationConfig
+from builder.constants import ATTEMPTS_FILE, BUILD_CONFIG_FILE, EPISODE_STEPS, JOINT_NAMES
+from builder.labels import FAILURE_MODES, gt_criteria
 
 TASKS = ["transfer", "insertion"]
 
@@ -82,8 +84,47 @@ def test_attempts_table_accounts_for_every_attempt(tiny_dataset, task):
     assert (attempts.loc[~attempts["kept"], "robot_flag"] == False).all()  # noqa: E712
     data = _data_frames(root).groupby("episode_index")["gt_success"].first()
     assert list(data.values) == list(kept["gt_success"].values)
-    for column in ("object_friction", "object_yaw_rad", "failure_mode", "final_object_z_m"):
+    for column in (
+        "object_friction",
+        "object_yaw_rad",
+        "failure_mode",
+        "final_object_z_m",
+        "final_left_tool_x_m",
+    ):
         assert column in attempts.columns
+
+
+def _derive(table: pd.DataFrame, criteria: list[dict]) -> pd.Series:
+    """gt_success from the published criteria alone: the conjunction of every column's condition."""
+    ok = pd.Series(True, index=table.index)
+    for c in criteria:
+        values = table[c["column"]]
+        ok &= values <= c["tolerance"] if c["op"] == "<=" else values >= c["tolerance"]
+    return ok
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_gt_criteria_rederive_every_label_of_the_release(tiny_dataset, task):
+    """A reader who has only meta/ re-derives gt_success of every flagged attempt from gt_criteria and the
+    outcome columns; the kept episodes are settled (gt_success_later agrees)."""
+    root = tiny_dataset(task)
+    attempts = pd.read_parquet(root / ATTEMPTS_FILE)
+    criteria = json.loads((root / BUILD_CONFIG_FILE).read_text())["gt_criteria"]
+    assert {c["column"] for c in criteria} <= set(attempts.columns)
+    flagged = attempts[attempts["robot_flag"]]
+    assert (_derive(flagged, criteria) == flagged["gt_success"]).all()
+    kept = attempts[attempts["kept"]]
+    assert (kept["gt_success_later"] == kept["gt_success"]).all()
+
+
+def test_gt_criteria_rederive_both_classes():
+    """Over perturbed insertion attempts with both outcomes, the criteria give back gt_success exactly, and
+    each failure is named after what happened."""
+    spec = AttemptSpec("insertion", 42, PerturbationConfig.default("insertion"), "nominal")
+    rows = pd.DataFrame([run_attempt(spec, i, keep_record=False).row for i in range(12)])
+    assert rows["gt_success"].any() and not rows["gt_success"].all(), rows["failure_mode"].tolist()
+    assert (_derive(rows, gt_criteria("insertion")) == rows["gt_success"]).all()
+    assert set(rows.loc[~rows["gt_success"], "failure_mode"]) <= {"dropped", "not_inserted", "not_seated"}
 
 
 def _cfg(root, **kw):
@@ -198,6 +239,6 @@ def test_simulate_prints_a_json_summary_last(tmp_path):
     assert summary["attempts"] == 2
     flagged_failures = sum(n for mode, n in summary["failure_modes_flagged"].items() if mode != "none")
     assert summary["false_success"] == flagged_failures <= summary["flagged"] <= summary["attempts"]
-    assert set(summary["failure_modes"]) == {"none", "dropped", "not_inserted", "not_seated"}
+    assert set(summary["failure_modes"]) == set(FAILURE_MODES["insertion"])
     assert sum(summary["failure_modes"].values()) == 2
     assert not list(tmp_path.iterdir())

@@ -4,7 +4,16 @@ import numpy as np
 import pytest
 
 from builder import labels
-from builder.labels import failure_mode, gt_success, peg_in_socket, robot_flag
+from builder.labels import (
+    CRITERIA,
+    Criterion,
+    failure_mode,
+    gt_criteria,
+    gt_success,
+    outcomes,
+    peg_in_socket,
+    robot_flag,
+)
 
 IDENTITY = np.array([1.0, 0, 0, 0])
 
@@ -18,15 +27,23 @@ def _arms(left_gripper: float, right_gripper: float, tracking_error: float = 0.0
     return state, action
 
 
-def test_transfer_flag_needs_left_holding_and_right_open():
-    """robot_flag(transfer) fires only if the left fingers are stopped by an object and the right is open."""
-    assert robot_flag("transfer", *_arms(0.6, 0.97))
-    assert not robot_flag("transfer", *_arms(0.08, 0.97))  # closed on nothing
-    assert not robot_flag("transfer", *_arms(0.6, 0.3))  # right still closed
+def test_strict_transfer_flag_needs_left_holding_and_right_open():
+    """robot_flag(transfer, strict) fires only if the left fingers are stopped and the right is open."""
+    assert robot_flag("transfer", *_arms(0.6, 0.97), mode="strict")
+    assert not robot_flag("transfer", *_arms(0.08, 0.97), mode="strict")  # closed on nothing
+    assert not robot_flag("transfer", *_arms(0.6, 0.3), mode="strict")  # right still closed
+
+
+def test_loose_flag_reads_only_arm_tracking():
+    """The loose check accepts a gripper closed on nothing, as a telemetry-only check does."""
+    assert robot_flag("transfer", *_arms(0.08, 0.97), mode="loose")
+    assert robot_flag("insertion", *_arms(0.08, 0.05), mode="loose")
+    err = labels.FLAG_MAX_TRACKING_ERROR_RAD
+    assert not robot_flag("transfer", *_arms(0.6, 0.97, tracking_error=2 * err), mode="loose")
 
 
 def test_insertion_flag_needs_both_grippers_holding():
-    """robot_flag(insertion) fires when both grippers hold something."""
+    """robot_flag(insertion, strict) fires when both grippers hold something."""
     assert robot_flag("insertion", *_arms(0.65, 0.35))
     assert not robot_flag("insertion", *_arms(0.65, 0.05))
 
@@ -38,34 +55,40 @@ def test_flag_rejects_a_stalled_arm():
     assert not robot_flag("transfer", *_arms(0.6, 0.97, tracking_error=2 * err))
 
 
-def test_flag_rejects_bad_shapes_and_tasks():
-    """Wrong shapes and unknown tasks raise ValueError."""
+def test_flag_rejects_bad_shapes_tasks_and_modes():
+    """Wrong shapes, unknown tasks and unknown modes raise ValueError."""
     with pytest.raises(ValueError, match="14"):
         robot_flag("transfer", np.zeros((400, 13)), np.zeros((400, 13)))
     with pytest.raises(ValueError, match="task"):
         robot_flag("stack", *_arms(0.6, 0.97))
+    with pytest.raises(ValueError, match="flag mode"):
+        robot_flag("transfer", *_arms(0.6, 0.97), mode="medium")
 
 
-def _cube(offset_m, height_m=0.2):
-    site = np.array([-0.1, 0.5, height_m])
-    return np.r_[site + offset_m, IDENTITY], site
+LEFT, RIGHT = np.array([-0.1, 0.5, 0.22]), np.array([0.1, 0.5, 0.22])
+TOOLS = np.stack([LEFT, RIGHT])
+
+
+def _cube(xyz):
+    return np.r_[np.asarray(xyz, dtype=float), IDENTITY]
 
 
 @pytest.mark.parametrize(
-    ("offset", "height", "mode"),
+    ("xyz", "peak", "mode"),
     [
-        ((0.0, 0.0, 0.0), 0.2, "none"),
-        ((0.02, 0.0, 0.0), 0.2, "none"),
-        ((0.03, 0.0, 0.0), 0.2, "misplaced"),
-        ((0.0, 0.0, 0.0), 0.1, "misplaced"),  # held, but too low
-        ((0.0, 0.0, 0.0), 0.02, "dropped"),
+        (LEFT, None, "none"),
+        (LEFT + [0.0, 0.0, -0.035], None, "none"),  # off centre but between the fingers: a success
+        (LEFT + [0.0, 0.0, -0.07], None, "misplaced"),  # in the air, out of the left gripper's reach
+        (RIGHT, None, "in_right_gripper"),  # the hand-over did not happen
+        ((0.05, 0.5, 0.02), 0.21, "dropped"),  # lifted, then on the table
+        ((0.05, 0.5, 0.02), 0.02, "left_behind"),  # never lifted
     ],
 )
-def test_transfer_modes(offset, height, mode):
-    """Transfer: position tolerance, lift height and the table decide the mode."""
-    pose, site = _cube(np.array(offset), height)
-    assert failure_mode("transfer", pose, site) == mode
-    assert gt_success("transfer", pose, site) == (mode == "none")
+def test_transfer_modes(xyz, peak, mode):
+    """Transfer: where the cube ends, and whether it was ever lifted, decide the mode."""
+    pose = _cube(xyz)
+    assert failure_mode("transfer", pose, TOOLS, max_object_height_m=peak) == mode
+    assert gt_success("transfer", outcomes("transfer", pose, TOOLS)) == (mode == "none")
 
 
 def _peg(dx, dy=0.0, dz=0.0, yaw_deg=0.0):
@@ -76,10 +99,11 @@ def _peg(dx, dy=0.0, dz=0.0, yaw_deg=0.0):
 
 
 def test_peg_in_socket_geometry():
-    """The peg's inner end touches the pin's face at a centre distance of 0.10 m."""
+    """The peg's inner end touches the pin's face at a centre distance of 0.10 m; lateral is the larger
+    of the end's two offsets from the socket's axis (the bore is square)."""
     gap, lateral, angle = peg_in_socket(*_peg(0.10, 0.003, 0.004))
     assert gap == pytest.approx(0.0, abs=1e-12)
-    assert lateral == pytest.approx(0.005)
+    assert lateral == pytest.approx(0.004)
     assert angle == pytest.approx(0.0, abs=1e-6)
     gap, lateral, angle = peg_in_socket(*_peg(-0.102))  # from the other side, 2 mm short
     assert gap == pytest.approx(0.002)
@@ -91,31 +115,55 @@ def test_peg_in_socket_geometry():
 @pytest.mark.parametrize(
     ("peg", "mode"),
     [
-        ({"dx": 0.1015}, "none"),
+        ({"dx": 0.1005}, "none"),
+        ({"dx": 0.1005, "dz": -0.007}, "none"),  # against the bore's wall, still on the pin's face
+        ({"dx": 0.1015}, "not_seated"),  # 1.5 mm of air between the peg and the pin
         ({"dx": 0.1040}, "not_seated"),  # 4 mm short of the pin
-        ({"dx": 0.1010, "dz": -0.007}, "not_seated"),  # riding on the socket wall
-        ({"dx": 0.1010, "yaw_deg": 25}, "not_seated"),
+        ({"dx": 0.1005, "dy": 0.03}, "not_inserted"),  # beside the socket, outside its walls
         ({"dx": 0.15}, "not_inserted"),
     ],
 )
 def test_insertion_modes(peg, mode):
-    """Insertion: depth, lateral and angle tolerances in the socket's frame decide the mode."""
+    """Insertion: depth on the pin and being inside the bore decide the mode."""
     peg_pose, socket = _peg(**peg)
-    assert failure_mode("insertion", peg_pose, np.zeros(3), socket) == mode
+    assert failure_mode("insertion", peg_pose, TOOLS, socket) == mode
+    assert gt_success("insertion", outcomes("insertion", peg_pose, TOOLS, socket)) == (mode == "none")
 
 
 def test_insertion_drop_and_missing_socket():
     """A peg on the table is dropped; insertion without a socket pose is an error."""
     peg_pose, socket = _peg(0.1)
     peg_pose[2] = 0.01
-    assert failure_mode("insertion", peg_pose, np.zeros(3), socket) == "dropped"
+    assert failure_mode("insertion", peg_pose, TOOLS, socket) == "dropped"
     with pytest.raises(ValueError, match="socket"):
-        failure_mode("insertion", peg_pose, np.zeros(3), None)
+        failure_mode("insertion", peg_pose, TOOLS, None)
+
+
+@pytest.mark.parametrize("task", sorted(CRITERIA))
+def test_criteria_are_the_conjunction_gt_success_uses(task):
+    """Each criterion decides on its own: moving one quantity across its tolerance flips gt_success."""
+    criteria = CRITERIA[task]
+    passing = {c.column: c.tolerance * (0.5 if c.op == "<=" else 2.0) for c in criteria}
+    assert gt_success(task, passing)
+    for c in criteria:
+        failing = {**passing, c.column: c.tolerance * (1.01 if c.op == "<=" else 0.99)}
+        assert not gt_success(task, failing), c
+    stored = gt_criteria(task)
+    assert [Criterion(**d) for d in stored] == list(criteria)
+    assert all(d["unit"] == "m" and d["column"].startswith("outcome_") for d in stored)
+
+
+def test_criterion_is_validated():
+    """A criterion with an unknown operator or a column that is not an outcome is refused."""
+    with pytest.raises(ValueError, match="op"):
+        Criterion("outcome_x_m", "<", 1.0, "m")
+    with pytest.raises(ValueError, match="outcome_"):
+        Criterion("final_x_m", "<=", 1.0, "m")
 
 
 def test_thresholds_are_exported_with_units():
     """label_thresholds() lists every threshold constant, each name carrying a unit or a ratio."""
     thresholds = labels.label_thresholds()
-    assert thresholds["GT_TRANSFER_POS_TOL_M"] == labels.GT_TRANSFER_POS_TOL_M
+    assert thresholds["GT_TRANSFER_HOLD_RADIUS_M"] == labels.GT_TRANSFER_HOLD_RADIUS_M
     assert thresholds["FLAG_MIN_HOLD_OPENING"] == labels.FLAG_MIN_HOLD_OPENING
-    assert len(thresholds) >= 10
+    assert len(thresholds) >= 8

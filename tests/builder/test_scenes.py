@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from builder.perturb import apply_friction, draw_setup, place_objects
-from builder.scenes import WELD_TORQUESCALE, load_scene
+from builder.scenes import CONTACT_IMPRATIO, WELD_TORQUESCALE, load_scene
 from builder.tasks import TASKS, get_task
 
 
@@ -17,7 +17,15 @@ def test_scene_loads_and_steps_without_warnings(task, kind):
     data = mujoco.MjData(model)
     mujoco.mj_step(model, data, nstep=500)
     assert not any(w.number for w in data.warning)
-    assert model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MULTICCD
+    multiccd_off = bool(model.opt.disableflags & mujoco.mjtDisableBit.mjDSBL_MULTICCD)
+    assert multiccd_off == ("no_multiccd" in get_task(task).physics_fixes)
+    assert model.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and model.opt.impratio == CONTACT_IMPRATIO
+
+
+def test_unknown_fix_is_a_clear_error():
+    """A fix name that does not exist is refused, naming it."""
+    with pytest.raises(ValueError, match="noslip"):
+        load_scene("transfer", "joint", fixes=frozenset({"noslip"}))
 
 
 def test_weld_torquescale_fix_is_applied_only_to_ee_scenes():

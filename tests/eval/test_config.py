@@ -10,6 +10,7 @@ def test_defaults_and_round_trip():
     cfg = EvalConfig(roots=["a", "b"], out="o")
     assert cfg.noise == DEFAULT_NOISE == ("clean", "quantized", "0.01", "0.03", "0.1")
     assert cfg.roots == ("a", "b")
+    assert cfg.tolerance_scales == (0.8, 1.25)
     assert EvalConfig.from_dict(cfg.to_dict()) == cfg
 
 
@@ -27,6 +28,10 @@ def test_defaults_and_round_trip():
         ({"seed": -1}, "seed must be"),
         ({"n_bootstrap": 10}, "n_bootstrap must be"),
         ({"confidence": 1.0}, "confidence must be"),
+        ({"tolerance_scales": (0.8, -1.0)}, "tolerance_scales must be positive"),
+        ({"tolerance_scales": (0.8, float("nan"))}, "tolerance_scales must be positive"),
+        ({"tolerance_scales": (1.0,)}, "tolerance_scales must not repeat"),
+        ({"tolerance_scales": "0.8"}, "tolerance_scales must be a sequence"),
     ],
 )
 def test_bad_values(kwargs, message):

@@ -38,6 +38,10 @@ ACTION_KEY = "action"
 IMAGE_KEY = f"observation.images.{CAMERA}"
 ROBOT_FLAG_KEY = "robot_flag"
 GT_SUCCESS_KEY = "gt_success"
+# LeRobot's outcome convention (pusht and lerobot's recording tools): next.done marks the last frame, and
+# next.success carries the logged success there, which for this dataset is the robot's flag.
+NEXT_DONE_KEY = "next.done"
+NEXT_SUCCESS_KEY = "next.success"
 
 # Where the builder puts its own records inside a LeRobot dataset root.
 ATTEMPTS_FILE = "meta/attempts.parquet"

@@ -138,9 +138,9 @@ def plan_transfer(left_start: np.ndarray, right_start: np.ndarray, cube_xyz: np.
 # The right gripper carries the peg this much higher than the socket's centre line (m), because the two
 # grippers grasp their objects at different heights. ACT's 7.15 mm was set for MuJoCo 2's single-point
 # finger contacts; with multi-point contacts a grasped peg hangs lower in the fingers, and at 7.15 mm its
-# centre line met the socket's 2-17 mm low (7 of 20 nominal pegs struck the bore's lower wall). With 15
-# mm it meets the socket's centre line 1.4 mm high on average (nominal attempts 0-19 of seed 42), well
-# inside the bore's 8 mm of clearance.
+# centre line met the socket's a median 6 mm and up to 18 mm low (5 of 20 nominal pegs struck the bore's
+# lower wall). With 15 mm it meets the socket's centre line 1.5 mm high on average and within 5-7 mm
+# either way (nominal attempts 0-19 of seed 42), inside the bore's 8 mm of clearance.
 INSERTION_LIFT_RIGHT_M = 0.015
 
 

@@ -21,6 +21,8 @@ from .constants import (
     EFFORT_KEY,
     FPS,
     GT_SUCCESS_KEY,
+    NEXT_DONE_KEY,
+    NEXT_SUCCESS_KEY,
     IMAGE_KEY,
     JOINT_NAMES,
     ROBOT_FLAG_KEY,
@@ -57,6 +59,8 @@ def dataset_features(image_size: tuple[int, int]) -> dict:
         IMAGE_KEY: {"dtype": "video", "shape": (height, width, 3), "names": ["height", "width", "channels"]},
         ROBOT_FLAG_KEY: {"dtype": "bool", "shape": (1,), "names": None},
         GT_SUCCESS_KEY: {"dtype": "bool", "shape": (1,), "names": None},
+        NEXT_DONE_KEY: {"dtype": "bool", "shape": (1,), "names": None},
+        NEXT_SUCCESS_KEY: {"dtype": "bool", "shape": (1,), "names": None},
     }
 
 
@@ -118,7 +122,8 @@ def create_dataset(root: Path, repo_id: str, image_size: tuple[int, int], vcodec
 
 
 def add_episode(dataset, record, frames: Iterable[np.ndarray], task: str, flag: bool, success: bool) -> None:
-    """Append one episode: its recorded arrays, its frames and its two labels on every frame.
+    """Append one episode: its recorded arrays, its frames, its two labels on every frame, and LeRobot's
+    outcome columns (``next.done`` on the last frame, ``next.success``: the robot's flag there).
 
     Args:
         dataset: A dataset from :func:`create_dataset`.
@@ -129,6 +134,8 @@ def add_episode(dataset, record, frames: Iterable[np.ndarray], task: str, flag: 
         success: The episode's ``gt_success``.
     """
     flag_col, success_col = np.array([flag]), np.array([success])
+    last = len(record.state) - 1
+    not_done, done, logged = np.array([False]), np.array([True]), np.array([flag])
     state, velocity = record.state.astype(np.float32), record.velocity.astype(np.float32)
     effort, action = record.effort.astype(np.float32), record.action.astype(np.float32)
     for t, frame in enumerate(frames):
@@ -141,6 +148,8 @@ def add_episode(dataset, record, frames: Iterable[np.ndarray], task: str, flag: 
                 IMAGE_KEY: frame,
                 ROBOT_FLAG_KEY: flag_col,
                 GT_SUCCESS_KEY: success_col,
+                NEXT_DONE_KEY: done if t == last else not_done,
+                NEXT_SUCCESS_KEY: logged if t == last else not_done,
                 "task": task,
             }
         )

@@ -21,10 +21,10 @@ from .constants import (
     EFFORT_KEY,
     FPS,
     GT_SUCCESS_KEY,
-    NEXT_DONE_KEY,
-    NEXT_SUCCESS_KEY,
     IMAGE_KEY,
     JOINT_NAMES,
+    NEXT_DONE_KEY,
+    NEXT_SUCCESS_KEY,
     ROBOT_FLAG_KEY,
     ROBOT_TYPE,
     STATE_KEY,
@@ -102,6 +102,7 @@ def create_dataset(root: Path, repo_id: str, image_size: tuple[int, int], vcodec
     streaming encoder (see ``builder/video.py`` for why).
     """
     import av.logging
+
     import datasets
 
     datasets.disable_progress_bars()  # one bar per saved episode otherwise

@@ -56,7 +56,19 @@ def test_tiny_build_reads_back_through_datasets(tiny_dataset, task):
     assert (per_episode["gt_success"].nunique() == 1).all()
     assert table["robot_flag"].all()
     for column in table.columns:
-        assert not column.startswith(("object", "final_", "nominal")), column  # no privileged columns
+        assert not column.startswith(("object", "final_", "nominal", "outcome_")), (
+            column
+        )  # no privileged columns
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_lerobot_outcome_columns_mark_the_last_frame(tiny_dataset, task):
+    """next.done is true on the last frame only; next.success is the robot's logged flag there, false before."""
+    table = _data_frames(tiny_dataset(task))
+    last = table["frame_index"] == EPISODE_STEPS - 1
+    assert (table["next.done"] == last).all()
+    assert (table.loc[last, "next.success"] == table.loc[last, "robot_flag"]).all()
+    assert not table.loc[~last, "next.success"].any()
 
 
 def test_image_stats_count_every_frame(tiny_dataset):

@@ -123,8 +123,10 @@ def create_dataset(root: Path, repo_id: str, image_size: tuple[int, int], vcodec
 
 
 def add_episode(dataset, record, frames: Iterable[np.ndarray], task: str, flag: bool, success: bool) -> None:
-    """Append one episode: its recorded arrays, its frames, its two labels on every frame, and LeRobot's
-    outcome columns (``next.done`` on the last frame, ``next.success``: the robot's flag there).
+    """Append one episode: its arrays, its frames, its labels, and LeRobot's outcome columns.
+
+    Both labels are on every frame; ``next.done`` is true on the last frame, and ``next.success`` is
+    the robot's flag there and false elsewhere.
 
     Args:
         dataset: A dataset from :func:`create_dataset`.

@@ -63,7 +63,7 @@ def test_tiny_build_reads_back_through_datasets(tiny_dataset, task):
 
 @pytest.mark.parametrize("task", TASKS)
 def test_lerobot_outcome_columns_mark_the_last_frame(tiny_dataset, task):
-    """next.done is true on the last frame only; next.success is the robot's logged flag there, false before."""
+    """next.done is true on the last frame only; next.success is the robot's flag there, false before."""
     table = _data_frames(tiny_dataset(task))
     last = table["frame_index"] == EPISODE_STEPS - 1
     assert (table["next.done"] == last).all()

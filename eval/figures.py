@@ -1,4 +1,9 @@
-"""Figures 1-4 from the results dict; each function returns a matplotlib Figure and never saves it."""
+"""Figures 1-5; each function returns a matplotlib Figure and never saves it.
+
+Figures 1-4 read the results dict; Fig. 5 reads one dataset's outcome summary
+(:func:`eval.outcomes.outcome_summary`, also stored in the results dict), so the dataset card draws
+the same figure from the dataset alone.
+"""
 
 from __future__ import annotations
 
@@ -135,7 +140,79 @@ def fig_recall_vs_noise(results: dict):
     return fig
 
 
-# Output file name -> figure function, in report order.
+def _outcome_range(values: np.ndarray, tolerance: float) -> tuple[float, float, int]:
+    """Histogram range: every value and the tolerance, capped at 20 tolerances either side of it.
+
+    A dropped object can lie metres from where a held one does; uncapped, such a value would squeeze
+    the episodes near the tolerance, which are the ones the figure is for, into one bin.
+
+    Returns:
+        ``(low, high, n_outside)``: values outside are drawn in the edge bins.
+    """
+    reach = 20 * max(abs(tolerance), 1e-9)
+    low = max(float(min(values.min(), tolerance)), tolerance - reach)
+    high = min(float(max(values.max(), tolerance)), tolerance + reach)
+    if high - low < 1e-12:
+        low, high = low - 0.5 * reach / 20, high + 0.5 * reach / 20
+    return low, high, int(np.sum((values < low) | (values > high)))
+
+
+def outcome_figure_name(dataset: str) -> str:
+    """File name of a dataset's Fig. 5 in the eval output."""
+    return f"fig5_outcomes_{dataset}.png"
+
+
+def fig_outcomes(summary: dict, title: str = ""):
+    """Fig. 5: each outcome quantity over kept episodes, true and false successes apart, tolerance marked.
+
+    The shaded band is the near-tolerance band of :func:`eval.criteria.near_tolerance_share`.
+
+    Args:
+        summary: One dataset's :func:`eval.outcomes.outcome_summary` (or its JSON form, NaN as null).
+        title: Figure title, e.g. the dataset's name.
+
+    Returns:
+        The Figure, one panel per criterion.
+    """
+    plt = _pyplot()
+    criteria = summary["criteria"]
+    fig, axes = plt.subplots(
+        1, max(1, len(criteria)), figsize=(4.2 * max(1, len(criteria)), 3.4), squeeze=False
+    )
+    gt = np.array(summary["kept"]["gt_success"], dtype=bool)
+    for ax, c in zip(axes[0], criteria, strict=False):
+        values = np.array([_value(v) for v in summary["kept"]["values"][c["column"]]], dtype=float)
+        finite = np.isfinite(values)
+        ax.set_xlabel(f"{c['column']} ({c['unit']})" if c["unit"] else c["column"], fontsize=8)
+        band = summary.get("band", 0.2)
+        tol = c["tolerance"]
+        ax.axvspan(tol - band * abs(tol), tol + band * abs(tol), color="0.85", label=f"±{band:.0%}")
+        ax.axvline(tol, color="k", lw=1.5, label=f"{c['op']} {tol:g}")
+        if finite.any():
+            low, high, n_out = _outcome_range(values[finite], c["tolerance"])
+            bins = np.linspace(low, high, 25)
+            for mask, label, color in ((gt, "true success", "tab:green"), (~gt, "false success", "tab:red")):
+                v = np.clip(values[mask & finite], low, high)
+                ax.hist(v, bins=bins, alpha=0.6, color=color, label=f"{label} ({v.size})")
+            if n_out:
+                ax.text(
+                    0.02,
+                    0.97,
+                    f"{n_out} beyond the axis, in the edge bins",
+                    transform=ax.transAxes,
+                    fontsize=7,
+                    va="top",
+                )
+        ax.set_ylabel("kept episodes")
+        ax.legend(fontsize=7, loc="best")
+    for ax in axes[0][len(criteria) :]:
+        ax.set_visible(False)
+    fig.suptitle(title or "Outcome quantities that gt_success thresholds")
+    fig.tight_layout()
+    return fig
+
+
+# Output file name -> figure function, in report order (Fig. 5 is per dataset, see fig_outcomes).
 FIGURES = {
     "fig1_recall_by_modality.png": fig_recall_by_modality,
     "fig2_d_per_window.png": fig_d_per_window,

@@ -9,7 +9,11 @@ Usage examples::
     silentfail eval --root ds/transfer_s1 --root ds/transfer_s2 --root ds/transfer_s3 \
         --noise clean --detector my_detector.py:MyDetector --out outputs/seeds
 
-Writes ``OUT/results.json``, ``OUT/report.md``, ``OUT/predictions/*.csv`` and ``OUT/fig*.png``;
+    # Labels re-derived at 10% stricter and looser tolerances instead of the default 0.8 and 1.25
+    silentfail eval --root datasets/insertion --tolerance-scales 0.9,1.1 --out outputs/tolerance
+
+Writes ``OUT/results.json``, ``OUT/report.md``, ``OUT/predictions/*.csv``, ``OUT/fig*.png`` and, for
+datasets that publish ``gt_criteria``, the tolerance-sensitivity table and ``OUT/frame_*.png``;
 prints one JSON line with the output paths and the headline recall per dataset and detector.
 """
 
@@ -27,7 +31,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     Returns:
         The subcommand's parser (its ``func`` default is :func:`run_eval`).
     """
-    from .config import DEFAULT_NOISE
+    from .config import DEFAULT_NOISE, DEFAULT_TOLERANCE_SCALES
 
     parser = subparsers.add_parser(
         "eval",
@@ -61,10 +65,24 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--seed", type=int, default=42, help="classifier, noise and bootstrap seed (default: 42)"
     )
     parser.add_argument("--n-bootstrap", type=int, default=1000, help="bootstrap resamples (default: 1000)")
+    parser.add_argument(
+        "--tolerance-scales",
+        default=",".join(f"{s:g}" for s in DEFAULT_TOLERANCE_SCALES),
+        metavar="SCALES",
+        help="comma-separated factors on every gt_criteria tolerance for the tolerance-sensitivity "
+        "table; empty skips it (default: %(default)s)",
+    )
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
     parser.add_argument("--overwrite", action="store_true", help="replace results already in OUT")
     parser.set_defaults(func=run_eval)
     return parser
+
+
+def _scales(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(part) for part in text.split(",") if part.strip())
+    except ValueError as err:
+        raise ValueError(f"tolerance_scales must be comma-separated numbers, got {text!r}") from err
 
 
 def run_eval(args: argparse.Namespace) -> int:
@@ -90,6 +108,7 @@ def run_eval(args: argparse.Namespace) -> int:
         detectors=tuple(args.detector),
         seed=args.seed,
         n_bootstrap=args.n_bootstrap,
+        tolerance_scales=_scales(args.tolerance_scales),
         figures=not args.no_figures,
         overwrite=args.overwrite,
     )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 import re
 from dataclasses import dataclass
 
@@ -10,6 +11,9 @@ from dataclasses import dataclass
 # plus Gaussian velocity noise of this many rad/s.
 DEFAULT_NOISE = ("clean", "quantized", "0.01", "0.03", "0.1")
 # A user detector is named as ``path/to/file.py:ClassName``.
+# Tolerance scales of the sensitivity table: every gt_criteria tolerance times each (issue: labels
+# re-derived at a 20% stricter and a 25% looser threshold, the two reciprocal of each other).
+DEFAULT_TOLERANCE_SCALES = (0.8, 1.25)
 _DETECTOR_SPEC = re.compile(r"^.+\.py:[A-Za-z_][A-Za-z0-9_]*$")
 
 
@@ -52,6 +56,8 @@ class EvalConfig:
         seed: Seed of the classifiers (``random_state``), the sensor noise and the bootstrap.
         n_bootstrap: Bootstrap resamples per confidence interval.
         confidence: Confidence level of the intervals (0.95 for 95%).
+        tolerance_scales: Factors applied to every ``gt_criteria`` tolerance to re-derive the labels
+            for the tolerance-sensitivity table (dimensionless, each > 0; empty skips the table).
         figures: Write the PNG figures.
         overwrite: Replace an existing ``results.json`` in ``out``.
     """
@@ -63,6 +69,7 @@ class EvalConfig:
     seed: int = 42
     n_bootstrap: int = 1000
     confidence: float = 0.95
+    tolerance_scales: tuple[float, ...] = DEFAULT_TOLERANCE_SCALES
     figures: bool = True
     overwrite: bool = False
 
@@ -94,11 +101,21 @@ class EvalConfig:
             raise ValueError(f"n_bootstrap must be an integer >= 100, got {self.n_bootstrap!r}")
         if not 0 < self.confidence < 1:
             raise ValueError(f"confidence must be in (0, 1), got {self.confidence!r}")
+        if isinstance(self.tolerance_scales, str):
+            raise ValueError(f"tolerance_scales must be a sequence of numbers, got {self.tolerance_scales!r}")
+        scales = tuple(self.tolerance_scales)
+        if any(isinstance(s, bool) or not isinstance(s, int | float) or not 0 < s < math.inf for s in scales):
+            raise ValueError(f"tolerance_scales must be positive finite numbers, got {scales!r}")
+        if len(set(scales)) != len(scales) or 1.0 in scales:
+            raise ValueError(
+                f"tolerance_scales must not repeat a scale or hold 1 (always shown), got {scales!r}"
+            )
+        object.__setattr__(self, "tolerance_scales", tuple(float(s) for s in scales))
 
     def to_dict(self) -> dict:
         """JSON-ready dict of every field."""
         d = dataclasses.asdict(self)
-        for name in ("roots", "noise", "detectors"):
+        for name in ("roots", "noise", "detectors", "tolerance_scales"):
             d[name] = list(d[name])
         return d
 

@@ -3,10 +3,15 @@
 For each dataset and each sensor-noise level, every detector is fit on the stored train split and
 scores the stored test split; the scorer alone holds the labels. Metrics carry bootstrap intervals
 over test episodes. Diagnostics (Cohen's d per feature, window and joint) use every episode.
+
+Where the build publishes its ``gt_criteria``, the labels are also re-derived from the attempts
+table's outcome columns with every tolerance scaled (:mod:`eval.criteria`; nothing is re-simulated),
+and the detectors of the first noise level are refit and rescored on them: the tolerance sensitivity.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -19,6 +24,7 @@ import numpy as np
 
 from . import metrics
 from .config import EvalConfig
+from .criteria import CRITERIA_KEY, episode_labels
 from .detectors import (
     BUILTIN_DETECTORS,
     Detector,
@@ -31,6 +37,7 @@ from .detectors import (
 from .features import feature_blocks, feature_names, joint_rms, stack_channel, window_features
 from .load import TaskData, load_task
 from .noise import NoiseLevel, apply_level, parse_level
+from .outcomes import example_episodes, outcome_summary
 
 logger = logging.getLogger(__name__)
 
@@ -181,6 +188,52 @@ def controls(data: TaskData, blocks: dict, cfg: EvalConfig) -> dict:
     return out
 
 
+def tolerance_sensitivity(name: str, data: TaskData, noise: str, fitted: list[tuple], cfg: EvalConfig):
+    """Table II again, with labels re-derived from the outcome columns at each tolerance scale.
+
+    At scale 1 and at each of ``cfg.tolerance_scales`` the kept episodes' labels are recomputed from
+    the attempts table (:func:`eval.criteria.episode_labels`); every detector is refit on the same
+    features and split with the same seed and scored against the new test labels. Where the labels
+    equal the recorded ones, the first-level scores are reused instead of refitting.
+
+    Args:
+        name: The dataset's report name.
+        data: The dataset; ``data.criteria`` must not be None.
+        noise: The noise level the inputs were computed at (the first).
+        fitted: ``(cls, detector_name, inputs, score)`` per detector at that level.
+        cfg: The run.
+
+    Returns:
+        One entry per (scale, detector): the dataset's keys, ``scale``, ``n_changed`` (kept episodes
+        whose label differs from the recorded ``gt_success``), ``false_success_rate`` over kept
+        episodes and ``aggregated`` as in ``per_task``.
+    """
+    ep_ids = [e.episode_index for e in data.episodes]
+    rows = []
+    for scale in (1.0, *cfg.tolerance_scales):
+        y = (~episode_labels(data.attempts, data.criteria, ep_ids, scale)).astype(int)
+        relabelled = dataclasses.replace(data, y=y)
+        for cls, detector, inputs, recorded_score in fitted:
+            score = recorded_score
+            if not np.array_equal(y, data.y):
+                score, _ = run_detector(_instantiate(cls, cfg.seed), inputs, relabelled)
+            rows.append(
+                {
+                    "dataset": name,
+                    "task": data.task,
+                    "slip": data.slip,
+                    "seed": data.seed,
+                    "detector": detector,
+                    "noise": noise,
+                    "scale": scale,
+                    "n_changed": int(np.sum(y != data.y)),
+                    "false_success_rate": float(y.mean()),
+                    "aggregated": aggregate(y[data.test], score, cfg),
+                }
+            )
+    return rows
+
+
 def dataset_names(datasets: list[TaskData]) -> list[str]:
     """Report names: the task (``_slip`` when built with slip), with ``_seedS`` when a task has several."""
     keys = [d.task + ("_slip" if d.slip else "") for d in datasets]
@@ -237,6 +290,20 @@ def _evaluate_dataset(name: str, data: TaskData, levels: list[NoiseLevel], class
         )
     if len(np.unique(data.y[data.train])) < 2:
         notes.append(f"{name}: the train split holds a single class; detectors predict it everywhere.")
+    outcomes, examples = None, []
+    if data.criteria is None:
+        notes.append(
+            f"{name}: the dataset records no {CRITERIA_KEY} (built before the outcome columns), so the "
+            "tolerance sensitivity and the outcome figure are skipped."
+        )
+    else:
+        outcomes = outcome_summary(data.attempts, data.criteria)
+        examples = [{**x, "file": f"frame_{name}_{x['slug']}.png"} for x in example_episodes(data.attempts)]
+        if outcomes["n_criteria_mismatch"]:
+            notes.append(
+                f"{name}: the {CRITERIA_KEY} disagree with gt_success on {outcomes['n_criteria_mismatch']} "
+                f"of {outcomes['n_flagged']} flagged attempts."
+            )
     static = feature_blocks(data.episodes, ("vision", "episode_index"))  # sensor noise leaves these alone
     summary = {
         "name": name,
@@ -249,9 +316,11 @@ def _evaluate_dataset(name: str, data: TaskData, levels: list[NoiseLevel], class
         "n_test": len(data.test),
         "composition": composition(data),
         "diagnostics": {},
+        "outcomes": outcomes,
+        "examples": examples,
         "notes": notes,
     }
-    per_task = []
+    per_task, sensitivity, fitted = [], [], []
     # (class, feature hash) -> result: a detector whose features a noise level leaves alone is not refit.
     done = {}
     for level in levels:
@@ -270,6 +339,8 @@ def _evaluate_dataset(name: str, data: TaskData, levels: list[NoiseLevel], class
             if key is None or key not in done:
                 done[key] = run_detector(detector, inputs, data)
             score, seconds = done[key]
+            if level is levels[0]:
+                fitted.append((cls, detector_name(detector), inputs, score))
             per_task.append(
                 {
                     "dataset": name,
@@ -287,7 +358,9 @@ def _evaluate_dataset(name: str, data: TaskData, levels: list[NoiseLevel], class
                 }
             )
         logger.info("%s: noise %s done", name, level.name)
-    return summary, per_task
+    if data.criteria is not None:
+        sensitivity = tolerance_sensitivity(name, data, levels[0].name, fitted, cfg)
+    return summary, per_task, sensitivity
 
 
 def _jsonable(value):
@@ -304,8 +377,16 @@ def _jsonable(value):
     return value
 
 
-def write_outputs(results: dict, out: Path, figures: bool = True) -> list[Path]:
-    """Write ``results.json``, ``report.md``, ``predictions/*.csv`` and the figures into ``out``.
+def write_outputs(results: dict, out: Path, figures: bool = True, frames: dict | None = None) -> list[Path]:
+    """Write ``results.json``, ``report.md``, ``predictions/*.csv``, the figures and frames into ``out``.
+
+    Args:
+        results: The results dict.
+        out: Output directory.
+        figures: Write the PNG figures (Figs. 1-4, and Fig. 5 per dataset with outcome columns).
+        frames: Example final frames as ``{file name: (H, W, 3) uint8 RGB}``, written (with the
+            figures) as PNG at full resolution and linked from the report; the names are those of each
+            dataset's ``examples``.
 
     Returns:
         The written paths.
@@ -332,9 +413,26 @@ def write_outputs(results: dict, out: Path, figures: bool = True) -> list[Path]:
             fig.savefig(out / filename, dpi=120)
             plt.close(fig)
             written.append(out / filename)
-    (out / "report.md").write_text(render_markdown(results, figures=figures))
+        for d in results["datasets"]:
+            if d.get("outcomes"):
+                fig = figs.fig_outcomes(d["outcomes"], f"{d['name']}: outcome quantities of kept episodes")
+                fig.savefig(out / figs.outcome_figure_name(d["name"]), dpi=120)
+                plt.close(fig)
+                written.append(out / figs.outcome_figure_name(d["name"]))
+        for filename, frame in (frames or {}).items():
+            written.append(write_png(out / filename, frame))
+    shown = set(frames or ()) if figures else set()
+    (out / "report.md").write_text(render_markdown(results, figures=figures, frames=shown))
     written.append(out / "report.md")
     return written
+
+
+def write_png(path: Path, frame: np.ndarray) -> Path:
+    """Write an (H, W, 3) uint8 RGB frame as a lossless PNG at its own resolution; returns ``path``."""
+    from PIL import Image
+
+    Image.fromarray(np.ascontiguousarray(frame, dtype=np.uint8)).save(path, format="PNG")
+    return path
 
 
 def evaluate(cfg: EvalConfig) -> dict:
@@ -372,15 +470,20 @@ def evaluate(cfg: EvalConfig) -> dict:
         "detectors": names,
         "datasets": [],
         "per_task": [],
+        "tolerance_sensitivity": [],
         "notes": [],
     }
+    frames = {}  # example final frames to write beside the report: file name -> (H, W, 3) uint8
     for name, data in zip(dataset_names(datasets), datasets, strict=True):
-        summary, per_task = _evaluate_dataset(name, data, levels, classes, cfg)
+        summary, per_task, sensitivity = _evaluate_dataset(name, data, levels, classes, cfg)
         results["datasets"].append(summary)
         results["per_task"].extend(per_task)
+        results["tolerance_sensitivity"].extend(sensitivity)
+        by_episode = {e.episode_index: e.final_frame for e in data.episodes}
+        frames.update({x["file"]: by_episode[x["episode_index"]] for x in summary["examples"]})
         results["notes"].extend(summary.pop("notes"))
     results["across_seeds"] = across_seeds(results["per_task"])
     results["timing_s"] = {"load": load_s, "total_before_writing": time.perf_counter() - start}
-    write_outputs(results, out, cfg.figures)
+    write_outputs(results, out, cfg.figures, frames)
     results["timing_s"]["total"] = time.perf_counter() - start
     return results

@@ -82,6 +82,8 @@ class TaskData:
         train: Positions in ``episodes`` of the stored train split.
         test: Positions in ``episodes`` of the stored test split.
         attempts: The builder's attempts table (every attempt, kept or not), a DataFrame.
+        criteria: The build's ``gt_criteria`` (checked against ``attempts``), or None for a dataset
+            built before the outcome columns existed.
     """
 
     root: str
@@ -93,6 +95,7 @@ class TaskData:
     train: np.ndarray
     test: np.ndarray
     attempts: object
+    criteria: list[dict] | None = None
 
     @property
     def slip(self) -> bool:
@@ -200,6 +203,61 @@ def _decode_pyav(path: Path, timestamps_s: list[float], fps: int) -> list[np.nda
     return frames
 
 
+def _final_frames(meta, root: Path, episode_indices: list[int], decoder: str) -> dict[int, np.ndarray]:
+    """Each episode's final top-camera frame, located through LeRobot's episode metadata."""
+    table = (
+        meta.episodes.select_columns(["episode_index", "length", f"videos/{IMAGE_KEY}/from_timestamp"])
+        .to_pandas()
+        .set_index("episode_index")
+    )
+    fps = int(meta.fps)
+    by_file: dict[Path, list[tuple[int, float]]] = {}
+    for ep in episode_indices:
+        if ep not in table.index:
+            raise ValueError(f"episode {ep} is not in the dataset at {root}")
+        ts = (
+            float(table.loc[ep, f"videos/{IMAGE_KEY}/from_timestamp"])
+            + (int(table.loc[ep, "length"]) - 1) / fps
+        )
+        by_file.setdefault(root / meta.get_video_file_path(ep, IMAGE_KEY), []).append((ep, ts))
+    frames = {}
+    for path, items in by_file.items():
+        items.sort(key=lambda item: item[1])
+        decoded = decode_final_frames(path, [ts for _, ts in items], fps, decoder)
+        frames.update(zip([ep for ep, _ in items], decoded, strict=True))
+    return frames
+
+
+def final_frames(
+    root: str | Path, episode_indices: list[int], decoder: str = "pyav"
+) -> dict[int, np.ndarray]:
+    """Decode the final top-camera frame of a few episodes of a local dataset, at full resolution.
+
+    Reads LeRobot's metadata only (no frame table), then seeks in the video as :func:`load_task` does.
+
+    Args:
+        root: Dataset root directory.
+        episode_indices: Episodes to decode.
+        decoder: ``"pyav"`` or ``"opencv"`` (see :func:`decode_final_frames`).
+
+    Returns:
+        ``{episode_index: (H, W, 3) uint8 RGB frame}``.
+
+    Raises:
+        FileNotFoundError: If ``root`` has no LeRobot metadata.
+        ValueError: On an unknown decoder, an episode not in the dataset or a frame that cannot be decoded.
+    """
+    from lerobot.datasets.dataset_metadata import LeRobotDatasetMetadata
+
+    if decoder not in DECODERS:
+        raise ValueError(f"decoder must be one of {DECODERS}, got {decoder!r}")
+    root = Path(root).expanduser()
+    if not (root / "meta" / "info.json").is_file():
+        raise FileNotFoundError(f"{root} is not a LeRobot dataset root: meta/info.json is missing")
+    meta = LeRobotDatasetMetadata(f"local/{root.name}", root=root)
+    return _final_frames(meta, root, [int(e) for e in episode_indices], decoder)
+
+
 def check_layout(root: Path, info: dict) -> tuple[list[str], dict]:
     """Check that a dataset has what eval reads, before any data is loaded.
 
@@ -260,9 +318,12 @@ def load_task(source: str, decoder: str = "pyav") -> TaskData:
 
     Raises:
         FileNotFoundError: If the root, its LeRobot metadata or the builder's files are missing.
-        ValueError: If a needed column, the split or the episode layout is not as eval expects.
+        ValueError: If a needed column, the split, the episode layout or the build's ``gt_criteria``
+            is not as eval expects.
     """
     import pandas as pd
+
+    from .criteria import CRITERIA_KEY, check_criteria
 
     if decoder not in DECODERS:
         raise ValueError(f"decoder must be one of {DECODERS}, got {decoder!r}")
@@ -282,24 +343,8 @@ def load_task(source: str, decoder: str = "pyav") -> TaskData:
     if len(set(counts.tolist())) != 1 or counts[0] < 2:
         raise ValueError(f"episodes of {root} must all have the same length >= 2, got {sorted(set(counts))}")
 
-    meta = (
-        ds.meta.episodes.select_columns(["episode_index", "length", f"videos/{IMAGE_KEY}/from_timestamp"])
-        .to_pandas()
-        .set_index("episode_index")
-    )
     fps = int(ds.meta.fps)
-    by_file: dict[Path, list[tuple[int, float]]] = {}
-    for ep in ep_ids.tolist():
-        ts = (
-            float(meta.loc[ep, f"videos/{IMAGE_KEY}/from_timestamp"])
-            + (int(meta.loc[ep, "length"]) - 1) / fps
-        )
-        by_file.setdefault(root / ds.meta.get_video_file_path(ep, IMAGE_KEY), []).append((ep, ts))
-    frames = {}
-    for path, items in by_file.items():
-        items.sort(key=lambda item: item[1])
-        decoded = decode_final_frames(path, [ts for _, ts in items], fps, decoder)
-        frames.update(zip([ep for ep, _ in items], decoded, strict=True))
+    frames = _final_frames(ds.meta, root, ep_ids.tolist(), decoder)
 
     episodes = tuple(
         Episode(
@@ -318,6 +363,13 @@ def load_task(source: str, decoder: str = "pyav") -> TaskData:
     )
     if len(train) == 0 or len(test) == 0:
         raise ValueError(f"splits of {root} must each hold an episode, got {splits!r}")
+    attempts = pd.read_parquet(root / ATTEMPTS_FILE)
+    criteria = json.loads((root / BUILD_CONFIG_FILE).read_text()).get(CRITERIA_KEY)
+    if criteria is not None:
+        try:
+            criteria = check_criteria(criteria, attempts.columns)
+        except ValueError as err:
+            raise ValueError(f"{root / BUILD_CONFIG_FILE}: {err}") from err
     logger.info("loaded %s: %d episodes, %d train, %d test", root, len(episodes), len(train), len(test))
     return TaskData(
         root=str(root),
@@ -328,5 +380,6 @@ def load_task(source: str, decoder: str = "pyav") -> TaskData:
         robot_flag=flag[last].astype(bool),
         train=train,
         test=test,
-        attempts=pd.read_parquet(root / ATTEMPTS_FILE),
+        attempts=attempts,
+        criteria=criteria,
     )

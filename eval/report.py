@@ -1,7 +1,9 @@
 """Tables I-V as Markdown, rendered from the one results dict, with the paper's numbers beside ours.
 
 Nothing here computes a metric; every number comes from :func:`eval.evaluate.evaluate`'s results
-(except Table I's counts, which :func:`composition` reads from the builder's attempts table).
+(except Table I's counts, which :func:`composition` reads from the builder's attempts table). The
+tolerance-sensitivity table and each dataset's outcome section render ``tolerance_sensitivity`` and
+the datasets' ``outcomes`` (from :mod:`eval.criteria` and :mod:`eval.outcomes`).
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ METRIC_LABELS = {
     "auroc": "AUROC",
     "precision_at_95_recall": "Prec@95%FS",
 }
+SENSITIVITY_METRICS = ("fs_recall", "auroc", "balanced_accuracy")
 _REQUIRED_ATTEMPT_COLUMNS = ("kept", "robot_flag", "gt_success", "failure_mode")
 
 
@@ -233,12 +236,81 @@ def _table_iv(results: dict, key: str) -> list[str]:
     return _table(["Dataset", "Detector", *levels], rows)
 
 
-def render_markdown(results: dict, figures: bool = True) -> str:
+def _sensitivity(results: dict) -> list[str]:
+    rows = [
+        [
+            e["dataset"],
+            e["detector"],
+            f"{e['scale']:g}",
+            str(e["n_changed"]),
+            fmt(100 * e["false_success_rate"], 1) + "%",
+            *(fmt_ci(e["aggregated"][k]) for k in SENSITIVITY_METRICS),
+        ]
+        for e in results.get("tolerance_sensitivity") or []
+    ]
+    header = ["Dataset", "Detector", "Tolerance scale", "Labels changed", "FS rate (kept)"]
+    return _table(header + [METRIC_LABELS[k] for k in SENSITIVITY_METRICS], rows)
+
+
+def _outcomes(d: dict, figures: bool, frames: set[str]) -> list[str]:
+    o = d["outcomes"]
+    band = round(100 * o["band"])
+    rows = [
+        [
+            f"`{c['column']}`",
+            f"`{c['op']}`",
+            f"{c['tolerance']:g}",
+            c["unit"] or "—",
+            f"{fmt(100 * c['near_share'], 1)}% ({c['n_near']} of {c['n_kept']})",
+        ]
+        for c in o["criteria"]
+    ]
+    lines = [
+        "",
+        f"## Outcomes and label criteria ({d['name']})",
+        "",
+        "`gt_success` is the conjunction of these criteria over the attempts table's outcome columns "
+        f"(`gt_criteria` of the build); the last column is the share of kept episodes within ±{band}% "
+        "of the tolerance, whose label a threshold moved that far could flip.",
+        "",
+        *_table(["Column", "Op", "Tolerance", "Unit", f"Kept within ±{band}%"], rows),
+        "",
+        f"- False-success rate: {fmt(100 * o['false_success_rate'], 1)}% "
+        f"({o['n_false_success']} of {o['n_kept']} kept episodes).",
+        "- Failure modes (kept): " + ", ".join(f"`{k}` {v}" for k, v in o["failure_modes"].items()) + ".",
+        f"- The criteria reproduce `gt_success` on {o['n_flagged'] - o['n_criteria_mismatch']} of "
+        f"{o['n_flagged']} flagged attempts.",
+    ]
+    later = o["later"]
+    if later is None:
+        lines.append("- `gt_success_later` is not in the attempts table.")
+    else:
+        lines.append(
+            f"- `gt_success_later` (judged after a further unrecorded hold) agrees with `gt_success` on "
+            f"{later['n_agree']} of {later['n']} kept episodes ({fmt(100 * later['agreement'], 1)}%): "
+            f"{later['n_true_to_false']} true successes fail later, {later['n_false_to_true']} false "
+            "successes recover."
+        )
+    if figures:
+        from .figures import outcome_figure_name
+
+        lines += ["", f"![Fig. 5 ({d['name']})]({outcome_figure_name(d['name'])})"]
+    shown = [x for x in d.get("examples") or [] if x["file"] in frames]
+    if shown:
+        lines += ["", "Final top-camera frame (full resolution) of one example of each outcome:", ""]
+        for x in shown:
+            what = "true success" if x["kind"] == "true_success" else f"false success, `{x['failure_mode']}`"
+            lines += [f"- {what}, episode {x['episode_index']}:", "", f"  ![{what}]({x['file']})", ""]
+    return lines
+
+
+def render_markdown(results: dict, figures: bool = True, frames: set[str] | None = None) -> str:
     """The full report.
 
     Args:
         results: The dict returned by :func:`eval.evaluate.evaluate`.
         figures: Link the PNG figures.
+        frames: File names of the example final frames written beside the report; only these are linked.
 
     Returns:
         Markdown text.
@@ -281,6 +353,23 @@ def render_markdown(results: dict, figures: bool = True) -> str:
             "",
             *_metric_table(results, plain, with_paper=True),
         ]
+    if results.get("tolerance_sensitivity"):
+        scales = ", ".join(f"{s:g}" for s in results["config"].get("tolerance_scales", ()))
+        lines += [
+            "",
+            f"## Table II-T: tolerance sensitivity (noise: {first})",
+            "",
+            "Labels re-derived from the attempts table's outcome columns with every `gt_criteria` "
+            f"tolerance multiplied by the scale (1, then {scales}; nothing re-simulated); the detectors "
+            "are refit on the same train split with the same seeds and scored on the same test split. "
+            "Scale 1 re-derives the recorded labels. Below 1 a `<=` criterion is stricter and a `>=` "
+            "one looser. FS rate is over all kept episodes.",
+            "",
+            *_sensitivity(results),
+        ]
+    for d in results["datasets"]:
+        if d.get("outcomes"):
+            lines += _outcomes(d, figures, frames or set())
     lines += [
         "",
         "## Leak audit and shuffled-label control",

@@ -147,3 +147,144 @@ def test_load_errors(tiny_dataset, tmp_path):
     (copy_root / "meta" / "attempts.parquet").unlink()
     with pytest.raises(FileNotFoundError, match="attempts.parquet"):
         load_task(str(copy_root))
+
+
+def _same(a, b):
+    return (a is None and b is None) or (a == b) or (math.isnan(a) and math.isnan(b))
+
+
+def test_tolerance_sensitivity_rows_in_results_and_report(evaluated):
+    """Scales 1, 0.8, 1.25 per dataset and detector; scale 1 is Table II; labels as re-derived."""
+    import numpy as np
+
+    from eval.criteria import episode_labels
+
+    results, out = evaluated
+    rows = results["tolerance_sensitivity"]
+    detectors = results["detectors"]
+    for d in results["datasets"]:
+        data = load_task(d["root"])
+        mine = [e for e in rows if e["dataset"] == d["name"]]
+        assert [(e["scale"], e["detector"]) for e in mine] == [
+            (s, det) for s in (1.0, 0.8, 1.25) for det in detectors
+        ]
+        for e in mine:
+            gt = episode_labels(
+                data.attempts, data.criteria, [ep.episode_index for ep in data.episodes], e["scale"]
+            )
+            assert e["false_success_rate"] == pytest.approx(float(np.mean(~gt)))
+            assert e["n_changed"] == int(np.sum((~gt).astype(int) != data.y))
+            assert e["aggregated"]["n_false_success"] == int(np.sum(~gt[data.test]))
+            if e["scale"] == 1.0:
+                main = next(
+                    m
+                    for m in results["per_task"]
+                    if m["dataset"] == d["name"] and m["detector"] == e["detector"] and m["noise"] == NOISE[0]
+                )
+                assert e["n_changed"] == 0
+                for key in ("fs_recall", "auroc", "balanced_accuracy"):
+                    assert _same(e["aggregated"][key]["point"], main["aggregated"][key]["point"])
+    on_disk = json.loads((out / "results.json").read_text())
+    assert len(on_disk["tolerance_sensitivity"]) == len(rows)
+    report = (out / "report.md").read_text()
+    table = report.split("## Table II-T")[1].split("\n## ")[0]
+    for e in rows:
+        assert f"| {e['dataset']} | {e['detector']} | {e['scale']:g} | {e['n_changed']} |" in table
+
+
+def test_outcome_section_figure_and_full_resolution_frames(evaluated):
+    """Per dataset: Fig. 5, the criteria table, and one final frame per outcome, equal to the video's."""
+    import numpy as np
+    from PIL import Image
+
+    results, out = evaluated
+    report = (out / "report.md").read_text()
+    for d in results["datasets"]:
+        data = load_task(d["root"])
+        assert (out / f"fig5_outcomes_{d['name']}.png").stat().st_size > 1000
+        section = report.split(f"## Outcomes and label criteria ({d['name']})")[1].split("\n## ")[0]
+        for c in data.criteria:
+            assert f"| `{c['column']}` | `{c['op']}` | {c['tolerance']:g} |" in section
+        assert "agrees with `gt_success`" in section
+        kept = data.attempts[data.attempts["kept"]]
+        assert {x["failure_mode"] for x in d["examples"] if x["kind"] == "false_success"} == set(
+            kept.loc[~kept["gt_success"], "failure_mode"]
+        )
+        frames = {ep.episode_index: ep.final_frame for ep in data.episodes}
+        for x in d["examples"]:
+            assert f"]({x['file']})" in section
+            png = np.asarray(Image.open(out / x["file"]).convert("RGB"))
+            np.testing.assert_array_equal(png, frames[x["episode_index"]])
+            assert png.shape == (48, 64, 3)  # the tiny build's full resolution
+
+
+def test_sensitivity_refits_detectors_on_relabelled_episodes(tiny_dataset):
+    """Where re-derived labels differ, the detector is refit with its seed: equal to an independent fit."""
+    import dataclasses
+
+    import numpy as np
+
+    from eval.criteria import episode_labels
+    from eval.detectors import ProprioDetector, false_success_score
+    from eval.evaluate import aggregate, tolerance_sensitivity
+    from eval.features import feature_blocks
+
+    data = load_task(str(tiny_dataset("insertion")))
+    kept = data.attempts[data.attempts["kept"]]
+    column = next(c["column"] for c in data.criteria if (kept[c["column"]] > 0).all())
+    # The lower median passes at scale 1 and fails at 0.8, so some scale's labels differ from the
+    # recorded ones and the detector must be refit there.
+    criteria = [
+        {"column": column, "op": "<=", "tolerance": float(np.quantile(kept[column], 0.5, method="lower"))}
+    ]
+    data = dataclasses.replace(data, criteria=criteria)
+    cfg = EvalConfig(roots=("x",), out="y", n_bootstrap=100)
+    features = feature_blocks(data.episodes, ("proprio",))["proprio"]
+    stale = np.full(len(data.test), 0.5)  # the recorded labels' score, valid only where labels agree
+    rows = tolerance_sensitivity("ins", data, "clean", [(ProprioDetector, "proprio", features, stale)], cfg)
+    assert [r["scale"] for r in rows] == [1.0, 0.8, 1.25]
+    assert any(r["n_changed"] for r in rows)
+    for r in rows:
+        y = (
+            ~episode_labels(data.attempts, criteria, [e.episode_index for e in data.episodes], r["scale"])
+        ).astype(int)
+        assert r["n_changed"] == int(np.sum(y != data.y))
+        if r["n_changed"]:
+            fitted = ProprioDetector(random_state=cfg.seed).fit(features[data.train], y[data.train])
+            expected = aggregate(y[data.test], false_success_score(fitted, features[data.test]), cfg)
+        else:
+            expected = aggregate(y[data.test], stale, cfg)
+        for key in ("fs_recall", "auroc", "balanced_accuracy", "accuracy"):
+            assert _same(r["aggregated"][key]["point"], expected[key]["point"])
+
+
+def test_dataset_without_criteria_is_noted_once_and_skipped(tiny_dataset, tmp_path):
+    """An old build without gt_criteria: one note, no sensitivity rows, no outcome section."""
+    root = tmp_path / "old"
+    shutil.copytree(tiny_dataset("transfer"), root)
+    path = root / "meta" / "silentfail_build.json"
+    record = json.loads(path.read_text())
+    del record["gt_criteria"]
+    path.write_text(json.dumps(record))
+    out = tmp_path / "out"
+    results = evaluate(
+        EvalConfig(roots=(str(root),), out=str(out), noise=("clean",), n_bootstrap=100, figures=False)
+    )
+    assert results["tolerance_sensitivity"] == []
+    assert len([n for n in results["notes"] if "gt_criteria" in n]) == 1
+    assert results["datasets"][0]["outcomes"] is None
+    report = (out / "report.md").read_text()
+    assert "Table II-T" not in report and "Outcomes and label criteria" not in report
+    assert "records no gt_criteria" in report
+
+
+def test_bad_criteria_in_a_dataset_fail_on_load(tiny_dataset, tmp_path):
+    """gt_criteria naming a column the attempts table lacks is a ValueError naming file and column."""
+    root = tmp_path / "bad"
+    shutil.copytree(tiny_dataset("transfer"), root)
+    path = root / "meta" / "silentfail_build.json"
+    record = json.loads(path.read_text())
+    record["gt_criteria"][0]["column"] = "outcome_not_there_m"
+    path.write_text(json.dumps(record))
+    with pytest.raises(ValueError, match=r"silentfail_build.json: .*'outcome_not_there_m'"):
+        load_task(str(root))

@@ -2,8 +2,15 @@
 
 Sources, all inside the dataset root: ``meta/info.json`` (schema, fps, split), ``meta/episodes/``
 (episode lengths), ``meta/silentfail_build.json`` (build config and label thresholds) and
-``meta/attempts.parquet`` (every attempt, kept or not: the composition table). The template is
+``meta/attempts.parquet`` (every attempt, kept or not: the composition table, and with the build's
+``gt_criteria`` the outcome summary of :mod:`eval.outcomes`). The template is
 ``dataset_card/template.md``, loaded with ``importlib.resources``.
+
+Besides ``README.md`` the card writes its images into ``assets/`` beside it and links them
+relatively: the outcome figure (:func:`eval.figures.fig_outcomes`) and the final top-camera frame of
+one true success and one false success per failure mode, decoded from the dataset's video at full
+resolution (:func:`eval.load.final_frames`). Not ``images/``: lerobot's ``push_to_hub`` leaves that
+folder out (it is the recorder's scratch space), so the Hub card would lose them.
 """
 
 from __future__ import annotations
@@ -18,6 +25,9 @@ from pathlib import Path
 
 import pandas as pd
 
+from eval.criteria import CRITERIA_KEY, check_criteria
+from eval.outcomes import example_episodes, outcome_summary
+
 # Columns the card reads from the frames (checked in meta/info.json) and from the attempts table.
 REQUIRED_FEATURES = ("observation.state", "action", "robot_flag", "gt_success")
 ATTEMPT_COLUMNS = ("kept", "episode_index", "robot_flag", "gt_success", "failure_mode")
@@ -31,12 +41,38 @@ RESULT_METRICS = (
     ("auroc", "AUROC"),
     ("precision_at_95_recall", "Precision @ 95% FS recall"),
 )
+# Metrics of the tolerance-sensitivity table, in RESULT_METRICS order.
+SENSITIVITY_METRICS = ("fs_recall", "balanced_accuracy", "auroc")
 # Label thresholds by name prefix: which label they belong to.
 LABEL_GROUPS = (("FLAG_", "robot_flag"), ("GT_", "gt_success"), ("TABLE_", "gt_success"))
 # Threshold name suffix -> unit shown on the card; a name without one is a normalized gripper opening.
 UNITS = (("_RAD", "rad"), ("_DEG", "deg"), ("_M", "m"), ("_S", "s"))
 # A threshold whose name holds one of these belongs to that task only (builder naming: GT_INSERT_*).
 TASK_TOKENS = {"transfer": "_TRANSFER_", "insertion": "_INSERT_"}
+# The card's images, relative to the card: written by write_card, linked by the template.
+ASSETS_DIR = "assets"
+OUTCOME_FIGURE = f"{ASSETS_DIR}/outcomes.png"
+# Prose for the outcome columns and failure modes the builder is known to write; a column or mode
+# not listed here is still shown, with its name only (the names come from the data).
+OUTCOME_DESCRIPTIONS = {
+    "outcome_object_height_m": "height of the manipulated object's centre (cube or peg) above the table top",
+    "outcome_object_to_left_tool_m": "distance from the cube's centre to the left gripper's tool point "
+    "(the point between its fingertips)",
+    "outcome_fixture_height_m": "height of the socket's centre above the table top",
+    "outcome_peg_gap_m": "distance along the socket's axis from the pin's face to the peg's inner end "
+    "(positive: short of the pin; negative: pressed past it)",
+    "outcome_peg_lateral_m": "offset of the peg's inner end from the socket's axis, the larger of its "
+    "two components (the bore is square)",
+}
+MODE_DESCRIPTIONS = {
+    "none": "the task succeeded (`gt_success` true)",
+    "left_behind": "the cube never left the table",
+    "dropped": "lifted, then back on the table",
+    "in_right_gripper": "the hand-over did not happen: the cube is still in the right gripper",
+    "misplaced": "in the air, in neither gripper",
+    "not_inserted": "the peg's end is outside the socket's bore",
+    "not_seated": "the peg's end is inside the bore but short of the pin",
+}
 
 
 @dataclass(frozen=True)
@@ -146,6 +182,32 @@ def _observed_ranges(attempts: pd.DataFrame) -> list[dict]:
     return rows
 
 
+def _outcomes(record: dict, attempts: pd.DataFrame | None, path: Path) -> dict | None:
+    """The outcome summary, with each column's description, or None for a build without criteria."""
+    criteria = record.get(CRITERIA_KEY)
+    if criteria is None or attempts is None:
+        return None
+    try:
+        criteria = check_criteria(criteria, attempts.columns)
+    except ValueError as err:
+        raise ValueError(f"{path}: {err}") from err
+    summary = outcome_summary(attempts, criteria)
+    for row in summary["criteria"]:
+        row["description"] = OUTCOME_DESCRIPTIONS.get(row["column"], "")
+    named = {c["column"] for c in criteria}
+    summary["other_columns"] = [
+        {"column": c, "description": OUTCOME_DESCRIPTIONS.get(c, "")}
+        for c in attempts.columns
+        if c.startswith("outcome_") and c not in named
+    ]
+    summary["examples"] = [
+        {**x, "file": f"{ASSETS_DIR}/final_frame_{x['slug']}.png"} for x in example_episodes(attempts)
+    ]
+    summary["figure"] = OUTCOME_FIGURE
+    summary["criteria_json"] = json.dumps(criteria)
+    return summary
+
+
 def _metric_cell(value) -> str | None:
     """A metric as ``point [low, high]`` from a number or a {point, ci_low, ci_high}-like dict."""
     if isinstance(value, int | float) and not isinstance(value, bool):
@@ -183,10 +245,14 @@ def _results(path: Path, root: Path, task: str) -> dict:
     """
     results = _read_json(path, "results file")
     entries = [e for e in _find_aggregated(results) if e.get("task", results.get("task")) == task]
+    # Entries with a tolerance scale are eval's tolerance sensitivity, shown in a table of their own.
+    sensitivity = [e for e in entries if "scale" in e]
+    entries = [e for e in entries if "scale" not in e]
     datasets = [d for d in results.get("datasets") or [] if isinstance(d, dict)]
     mine = {d.get("name") for d in datasets if d.get("root") and Path(d["root"]).resolve() == root.resolve()}
     if mine:
         entries = [e for e in entries if e.get("dataset") in mine]
+        sensitivity = [e for e in sensitivity if e.get("dataset") in mine]
     levels = [lv.get("name") for lv in results.get("noise_levels") or [] if isinstance(lv, dict)]
     levels = levels or list(dict.fromkeys(e.get("noise") for e in entries))
     first = levels[0] if levels else None
@@ -209,7 +275,24 @@ def _results(path: Path, root: Path, task: str) -> dict:
             cells = [_metric_cell(at.get(level, {}).get("fs_recall")) or "n/a" for level in levels]
             ladder.append({"detector": label(e), "cells": cells})
     n_test = next((e["aggregated"]["n_test"] for e in base if e["aggregated"].get("n_test")), None)
+    tolerance = [
+        {
+            "detector": label(e),
+            "scale": e.get("scale"),
+            "n_changed": e.get("n_changed"),
+            "fs_rate_pct": 100 * e["false_success_rate"]
+            if isinstance(e.get("false_success_rate"), int | float)
+            else None,
+            "cells": {k: _metric_cell(e["aggregated"].get(k)) for k in SENSITIVITY_METRICS},
+        }
+        for e in sensitivity
+    ]
+    shown = [k for k in SENSITIVITY_METRICS if any(r["cells"][k] for r in tolerance)]
+    for row in tolerance:
+        row["cells"] = [row["cells"][k] or "n/a" for k in shown]
     return {
+        "sensitivity": tolerance,
+        "sensitivity_headers": [h for k, h in RESULT_METRICS if k in shown],
         "path": path.name,
         "rows": rows,
         "columns": columns,
@@ -253,7 +336,7 @@ def gather(root: str | Path, results: str | Path | None = None, repo_id: str = "
     episodes = pd.concat(pd.read_parquet(p, columns=["length"]) for p in episode_files)
     lengths = sorted(set(episodes["length"].astype(int)))
     attempts_path = root / "meta" / "attempts.parquet"
-    composition, observed = None, []
+    composition, observed, attempts = None, [], None
     if attempts_path.is_file():
         attempts = pd.read_parquet(attempts_path)
         absent = [c for c in ATTEMPT_COLUMNS if c not in attempts.columns]
@@ -298,6 +381,8 @@ def gather(root: str | Path, results: str | Path | None = None, repo_id: str = "
         "splits": splits,
         "split": {s["name"]: s for s in splits},
         "results": _results(Path(results), root, task) if results else None,
+        "outcomes": _outcomes(record, attempts, root / "meta" / "silentfail_build.json"),
+        "mode_descriptions": MODE_DESCRIPTIONS,
     }
 
 
@@ -310,20 +395,65 @@ def render_card(context: dict) -> str:
     return env.from_string(template).render(**context)
 
 
+def _replace(path: Path, write) -> None:
+    """Write a file through a temporary one beside it, so it is replaced whole, never half-written."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    with os.fdopen(fd, "wb") as f:
+        write(f)
+    os.chmod(tmp, 0o644)  # mkstemp makes the file private; a card is for reading
+    os.replace(tmp, path)
+
+
+def card_images(root: str | Path, context: dict) -> dict[str, object]:
+    """The card's images, made in memory: ``{path relative to the card: PIL image}``.
+
+    Args:
+        root: Dataset root (its video holds the final frames).
+        context: :func:`gather`'s context; without outcome criteria there are no images.
+
+    Raises:
+        ValueError: If a final frame cannot be decoded.
+    """
+    import io
+
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    from eval.figures import fig_outcomes
+    from eval.load import final_frames
+
+    outcomes = context.get("outcomes")
+    if not outcomes:
+        return {}
+    fig = fig_outcomes(outcomes, f"{context['repo_id']}: outcome quantities of kept episodes")
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", dpi=110)
+    plt.close(fig)
+    images = {outcomes["figure"]: Image.open(io.BytesIO(buffer.getvalue()))}
+    frames = final_frames(root, [x["episode_index"] for x in outcomes["examples"]])
+    for x in outcomes["examples"]:
+        images[x["file"]] = Image.fromarray(frames[x["episode_index"]])
+    return images
+
+
 def write_card(config: CardConfig) -> Path:
-    """Gather, render and write the card; the file is replaced whole, never half-written.
+    """Gather, render and write the card and its images (``assets/`` beside the card).
+
+    Everything is computed before anything is written, and each file is replaced whole.
 
     Returns:
         The card's path.
 
     Raises:
-        FileNotFoundError, ValueError: As :func:`gather`.
+        FileNotFoundError, ValueError: As :func:`gather`, or if a final frame cannot be decoded.
     """
-    text = render_card(gather(config.root, config.results or None, config.repo_id))
+    context = gather(config.root, config.results or None, config.repo_id)
+    text = render_card(context)
+    images = card_images(config.root, context)
     out = Path(config.out) if config.out else Path(config.root) / "README.md"
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.")
-    with os.fdopen(fd, "w") as f:
-        f.write(text)
-    os.chmod(tmp, 0o644)  # mkstemp makes the file private; a card is for reading
-    os.replace(tmp, out)
+    for name, image in images.items():
+        path = out.parent / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        _replace(path, lambda f, image=image: image.save(f, format="PNG"))
+    _replace(out, lambda f: f.write(text.encode()))
     return out

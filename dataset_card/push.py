@@ -17,6 +17,8 @@ from pathlib import Path
 TAGS = ["aloha", "simulation", "failure-detection", "false-success"]
 LICENSE = "apache-2.0"
 _REPO_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[A-Za-z0-9][\w.-]*$")
+# A Markdown image with a relative target, such as the card's assets/outcomes.png.
+_IMAGE_LINK = re.compile(r"!\[[^\]]*\]\((?!https?://)([^)\s]+)\)")
 
 
 @dataclass(frozen=True)
@@ -50,9 +52,13 @@ def _hub_offline() -> bool:
 def check_card(root: str | Path, repo_id: str) -> Path:
     """The card at ``root/README.md``, checked: Hub metadata with ``configs``, rendered for ``repo_id``.
 
+    Its relative image links must name files under ``root`` (``silentfail card`` writes them to
+    ``assets/``, which lerobot's ``push_to_hub`` uploads with the data).
+
     Raises:
         FileNotFoundError: If there is no card.
-        ValueError: If it lacks the ``configs`` metadata or was rendered for another repo id.
+        ValueError: If it lacks the ``configs`` metadata, was rendered for another repo id or links
+            a missing image.
     """
     from huggingface_hub import DatasetCard
 
@@ -69,6 +75,9 @@ def check_card(root: str | Path, repo_id: str) -> Path:
             f"{path} was rendered for another repo id; "
             f"run `silentfail card --root {root} --repo-id {repo_id}`"
         )
+    missing = [link for link in _IMAGE_LINK.findall(text) if not (Path(root) / link).is_file()]
+    if missing:
+        raise ValueError(f"{path} links images that are missing: {missing}; rerun `silentfail card`")
     return path
 
 

@@ -56,21 +56,107 @@ def test_composition_and_split_come_from_the_attempts_table(copy_of, task):
 
 
 def test_thresholds_and_perturbations_are_read_not_typed(copy_of):
-    """Changing the stored thresholds and perturbation changes the card; no labels says so."""
+    """Changing the stored criteria, thresholds and perturbation changes the card; no labels says so."""
     root = copy_of("transfer")
     path = root / "meta" / "silentfail_build.json"
     record = json.loads(path.read_text())
-    record["labels"]["GT_TRANSFER_POS_TOL_M"] = 0.0123
+    last = record["gt_criteria"][-1]
+    last["tolerance"] = 0.0123
+    record["labels"]["GT_TRANSFER_HOLD_RADIUS_M"] = 0.0456
     record["config"]["perturbation"]["yaw_jitter_deg"] = 7.25
     path.write_text(json.dumps(record))
     text = write_card(CardConfig(root=str(root))).read_text()
-    assert "within 0.0123 m of the left gripper" in text
-    assert "| `GT_TRANSFER_POS_TOL_M` | 0.0123 | m |" in text
+    assert f"| `{last['column']}` | `{last['op']}` | 0.0123 | {last['unit']} |" in text
+    assert "| `GT_TRANSFER_HOLD_RADIUS_M` | 0.0456 | m |" in text
     assert "±7.25°" in text
     assert "GT_INSERT_DEPTH_TOL_M" not in text  # the other task's thresholds are left out
     del record["labels"]
     path.write_text(json.dumps(record))
     assert "did not record its label thresholds" in write_card(CardConfig(root=str(root))).read_text()
+
+
+def _snippet(text: str) -> str:
+    """The card's re-derivation snippet: the python block after its marker."""
+    return text.split("<!-- rederive-labels -->")[1].split("```python\n")[1].split("```")[0]
+
+
+@pytest.mark.parametrize("task", ["transfer", "insertion"])
+def test_card_snippet_rederives_every_label(copy_of, task):
+    """The card's pandas snippet, run as printed on the dataset, gives gt_success on every flagged attempt."""
+    from eval.criteria import labels_from_criteria
+
+    root = copy_of(task)
+    text = write_card(CardConfig(root=str(root))).read_text()
+    code = _snippet(text)
+    assert len(code.strip().splitlines()) == 5
+    namespace = {}
+    exec(code.replace("path/to/root", str(root)), namespace)  # the card's own snippet, as printed
+    attempts = pd.read_parquet(root / "meta" / "attempts.parquet")
+    criteria = json.loads((root / "meta" / "silentfail_build.json").read_text())["gt_criteria"]
+    derived = namespace["gt_success"].to_numpy(bool)
+    flagged = attempts["robot_flag"].to_numpy(bool)
+    assert (derived[flagged] == attempts["gt_success"].to_numpy(bool)[flagged]).all()
+    assert (derived == labels_from_criteria(attempts, criteria)).all()
+
+
+@pytest.mark.parametrize("task", ["transfer", "insertion"])
+def test_card_documents_outcome_columns_criteria_and_later_label(copy_of, task):
+    """Each criterion (from gt_criteria), gt_success_later's agreement and every kept mode are on the card."""
+    from eval.outcomes import outcome_summary
+
+    root = copy_of(task)
+    text = write_card(CardConfig(root=str(root))).read_text()
+    attempts = pd.read_parquet(root / "meta" / "attempts.parquet")
+    criteria = json.loads((root / "meta" / "silentfail_build.json").read_text())["gt_criteria"]
+    summary = outcome_summary(attempts, criteria)
+    for c, row in zip(criteria, summary["criteria"], strict=True):
+        line = next(line for line in text.splitlines() if line.startswith(f"| `{c['column']}` |"))
+        assert f"| `{c['op']}` | {c['tolerance']} | {c['unit']} |" in line
+        assert f"({row['n_near']} of {row['n_kept']}) |" in line
+        assert "| — |" not in line  # the builder's columns are described
+    later = summary["later"]
+    assert f"agrees with `gt_success` on {later['n_agree']} of {later['n']}" in " ".join(text.split())
+    assert "| `gt_success_later` |" in text
+    for mode in attempts.loc[attempts["kept"], "failure_mode"].unique():
+        assert f"| `{mode}` |" in text
+
+
+def test_card_writes_outcome_figure_and_final_frames_under_assets(copy_of):
+    """Every image the card links exists beside it, under assets/; frames are the video's, full size."""
+    import re
+
+    import numpy as np
+    from PIL import Image
+
+    from eval.load import load_task
+
+    root = copy_of("transfer")
+    text = write_card(CardConfig(root=str(root))).read_text()
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", text)
+    assert "assets/outcomes.png" in links
+    assert all(link.startswith("assets/") and (root / link).is_file() for link in links)
+    frames = {ep.episode_index: ep.final_frame for ep in load_task(str(root)).episodes}
+    kept = pd.read_parquet(root / "meta" / "attempts.parquet").query("kept")
+    shown = re.findall(r"episode (\d+)\]\((assets/final_frame_[^)]+)\)", text)
+    assert len(shown) == 1 + kept.loc[~kept["gt_success"], "failure_mode"].nunique()
+    for episode, link in shown:
+        png = np.asarray(Image.open(root / link).convert("RGB"))
+        np.testing.assert_array_equal(png, frames[int(episode)])
+    info = json.loads((root / "meta" / "info.json").read_text())
+    assert png.shape == tuple(info["features"]["observation.images.top"]["shape"])
+
+
+def test_card_of_a_build_without_criteria_says_so_and_writes_no_images(copy_of):
+    """An old build (no gt_criteria): the card says the labels cannot be re-derived, and links nothing."""
+    root = copy_of("insertion")
+    path = root / "meta" / "silentfail_build.json"
+    record = json.loads(path.read_text())
+    del record["gt_criteria"]
+    path.write_text(json.dumps(record))
+    text = write_card(CardConfig(root=str(root))).read_text()
+    assert "predates the published outcome columns" in text
+    assert "![" not in text and not (root / "assets").exists()
+    assert "<!-- rederive-labels -->" not in text
 
 
 def test_baseline_results_and_noise_ladder_are_shown(copy_of, tmp_path):
@@ -100,6 +186,20 @@ def test_baseline_results_and_noise_ladder_are_shown(copy_of, tmp_path):
             entry("other", "proprio", "clean", 0.1111),
             {**entry("x", "vision", "clean", 0.2222), "task": "insertion"},
         ],
+        "tolerance_sensitivity": [
+            {
+                **entry("mine", "proprio", "clean", 0.6543),
+                "scale": 0.8,
+                "n_changed": 1,
+                "false_success_rate": 0.5,
+            },
+            {
+                **entry("other", "proprio", "clean", 0.3333),
+                "scale": 0.8,
+                "n_changed": 2,
+                "false_success_rate": 0.5,
+            },
+        ],
     }
     path = tmp_path / "results.json"
     path.write_text(json.dumps(results))
@@ -107,7 +207,11 @@ def test_baseline_results_and_noise_ladder_are_shown(copy_of, tmp_path):
     assert "| proprio | 0.971 [0.961, 0.981] |" in text
     assert "| proprio | 0.971 [0.961, 0.981] | 0.552 [0.542, 0.562] |" in text
     assert "0.111" not in text and "0.222" not in text  # another dataset's and another task's rows
+    assert "| proprio | 0.8 | 1 | 50.0 % | 0.654 [0.644, 0.664] |" in text  # this dataset's sensitivity
+    assert "0.654" not in text.split("Tolerance sensitivity")[0]  # and not among the baselines
+    assert "0.333" not in text
     assert "AUROC" not in text.split("## Baseline results")[1].split("## Caveats")[0]  # all undefined
+    assert "| proprio | 0.8 | 1 | 50.0 % | 0.654 [0.644, 0.664] |\n" in text
 
 
 def test_datasets_load_dataset_reads_frames_with_both_labels(copy_of, tmp_path):

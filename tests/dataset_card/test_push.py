@@ -68,6 +68,14 @@ def test_push_checks_the_card_first(carded, monkeypatch):
         push(PushConfig(root=str(carded), repo_id=REPO_ID))
 
 
+def test_push_refuses_a_card_whose_images_are_missing(carded, monkeypatch):
+    """The card links its assets/ images; one missing is refused before any network call."""
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    (carded / "assets" / "outcomes.png").unlink()
+    with pytest.raises(ValueError, match=r"missing: \['assets/outcomes.png'\]"):
+        push(PushConfig(root=str(carded), repo_id=REPO_ID))
+
+
 @pytest.mark.parametrize("repo_id", ["", "noslash", "a/b/c", "/name"])
 def test_bad_repo_id_is_refused(repo_id):
     """The repo id must look like USER/NAME."""

@@ -2,7 +2,8 @@ r"""``silentfail card``, ``push`` and ``filter``: the dataset card, the Hub uplo
 
 Usage examples::
 
-    # Write DIR/README.md from the data (and the eval's baseline results, if given).
+    # Write DIR/README.md from the data (and the eval's baseline results, if given), with its images
+    # (the outcome histograms and one final frame per outcome) in DIR/assets/.
     silentfail card --root data/transfer --results out/results.json --repo-id me/aloha_transfer
 
     # Upload the dataset with that card and tag it v3.0 (needs network and a token).
@@ -22,7 +23,7 @@ import argparse
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the ``card``, ``push`` and ``filter`` subcommands to the ``silentfail`` parser."""
-    card = subparsers.add_parser("card", help="write the dataset card README.md from the data")
+    card = subparsers.add_parser("card", help="write the dataset card README.md (and assets/) from the data")
     card.add_argument("--root", required=True, help="dataset root")
     card.add_argument("--results", default="", help="eval results.json with baseline results")
     card.add_argument(

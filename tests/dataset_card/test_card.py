@@ -88,7 +88,7 @@ def test_card_snippet_rederives_every_label(copy_of, task):
     root = copy_of(task)
     text = write_card(CardConfig(root=str(root))).read_text()
     code = _snippet(text)
-    assert len(code.strip().splitlines()) == 5
+    assert len([line for line in code.splitlines() if line.strip()]) == 5  # as the card says
     namespace = {}
     exec(code.replace("path/to/root", str(root)), namespace)  # the card's own snippet, as printed
     attempts = pd.read_parquet(root / "meta" / "attempts.parquet")

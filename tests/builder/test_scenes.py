@@ -1,4 +1,4 @@
-"""Scenes load from gym-aloha's assets with the two MuJoCo-3 fixes, and perturbations reach contacts."""
+"""Scenes load from gym-aloha's assets with each task's physics fixes, and perturbations reach contacts."""
 
 import mujoco
 import numpy as np

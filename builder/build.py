@@ -24,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .attempts import AttemptSpec, run_attempt, summarize, worker_simulator
+from .attempts import AttemptSpec, label_record, run_attempt, summarize, worker_simulator
 from .backends import running
 from .config import BuildConfig, SimulateConfig
 from .constants import ATTEMPTS_FILE, BUILD_CONFIG_FILE, EPISODE_STEPS
@@ -171,7 +171,7 @@ def _shard_unit(cfg_dict: dict, shard: int, attempts: list[int], work: str) -> d
 
         for index in attempts:
             record = _load_record(Path(work) / "physics" / f"attempt_{index:06d}.npz")
-            row = _row_labels(record, cfg)
+            row = label_record(cfg.task, record, cfg.flag_mode)
             t0, render_before = time.perf_counter(), timings["render_s"]
             labels = row["robot_flag"], row["gt_success"]
             add_episode(dataset, record, frames(record.qpos), task.description, *labels)
@@ -181,12 +181,6 @@ def _shard_unit(cfg_dict: dict, shard: int, attempts: list[int], work: str) -> d
     timings["write_s"] += time.perf_counter() - t0
     os.replace(tmp, final)
     return timings
-
-
-def _row_labels(record: EpisodeRecord, cfg: BuildConfig) -> dict:
-    from .attempts import label_record
-
-    return label_record(cfg.task, record, cfg.flag_mode)
 
 
 # --- root handling and merge ---------------------------------------------------------------------------

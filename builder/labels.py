@@ -52,7 +52,6 @@ GT_TRANSFER_HOLD_RADIUS_M = 0.06
 PEG_HALF_LENGTH_M = 0.06
 PIN_HALF_LENGTH_M = 0.04
 SOCKET_HALF_LENGTH_M = 0.06
-PEG_HALF_WIDTH_M = 0.01
 SOCKET_BORE_HALF_WIDTH_M = 0.018
 # The peg's inner end is inside the bore when its offset from the axis (the larger of the two axes)
 # is below the bore's half-width: inside, the walls hold it within 18 - 10 = 8 mm; a peg beside the

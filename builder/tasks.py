@@ -1,10 +1,10 @@
 """The two ALOHA tasks, each one entry holding every fact of its own.
 
 A task's entry names its scene files and the physics fixes they need, its bodies, how it places its
-objects, its planner, which gripper receives the object, its slip, its perturbation presets, how
-strict the robot's check is, and (through :mod:`builder.labels`) its success criteria and failure
-modes. Adding a task is one new entry here (plus its planner and its outcome geometry). A task holds
-no state: every pose is passed in or returned.
+objects, its planner, its slip, its perturbation presets and how strict the robot's check is. Its
+success criteria, failure modes and the outcome geometry they read live in :mod:`builder.labels`,
+keyed by the task's name. Adding a task is one entry here, its planner, and its entries there. A
+task holds no state: every pose is passed in or returned.
 """
 
 from __future__ import annotations
@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import controllers, labels
+from . import controllers
 
 # Table-top height of the objects' centres at the start (m), as in ACT's pose samplers.
 OBJECT_Z_M = 0.05
@@ -70,16 +70,6 @@ class Task:
     fixture_joint: str | None = None
     fixture_x_range_m: tuple[float, float] = (0.0, 0.0)
     fixture_y_range_m: tuple[float, float] = (0.0, 0.0)
-
-    @property
-    def criteria(self) -> tuple[labels.Criterion, ...]:
-        """The conditions whose conjunction is ``gt_success``."""
-        return labels.CRITERIA[self.name]
-
-    @property
-    def failure_modes(self) -> tuple[str, ...]:
-        """The names :func:`builder.labels.failure_mode` can give."""
-        return labels.FAILURE_MODES[self.name]
 
     def sample_nominal_layout(self, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """Draw the nominal (unperturbed) object positions for one episode.

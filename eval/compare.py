@@ -47,6 +47,7 @@ def paired_bootstrap_ci(
     n_resamples: int = 1000,
     confidence: float = 0.95,
     random_state: int = 42,
+    _counts: np.ndarray | None = None,
 ) -> tuple[float, float, float]:
     """Point estimate and percentile bootstrap interval of ``metric(a) - metric(b)`` on shared episodes.
 
@@ -62,6 +63,8 @@ def paired_bootstrap_ci(
         n_resamples: Bootstrap resamples.
         confidence: Confidence level in (0, 1).
         random_state: Seed of the resampling.
+        _counts: The resamples' (n_resamples, n) episode multiplicities, if already drawn from
+            ``random_state`` (:func:`paired_differences` draws them once for all its comparisons).
 
     Returns:
         ``(point, low, high)``; the bounds are NaN when the point is NaN, fewer than two episodes are
@@ -79,41 +82,16 @@ def paired_bootstrap_ci(
     point = float(metric(y, a) - metric(y, b))
     if not math.isfinite(point) or y.size < 2:
         return point, math.nan, math.nan
-    rng = np.random.default_rng(random_state)
-    idx = rng.integers(0, y.size, (n_resamples, y.size))
-    yy = y[idx]
-    both = yy.min(axis=1) < yy.max(axis=1)  # resamples that hold both classes
-    if metric is metrics.auroc:
-        diffs = _batched_auroc(yy, a[idx]) - _batched_auroc(yy, b[idx])
-    else:
-        diffs = np.full(n_resamples, math.nan)
-        for r in np.flatnonzero(both):
-            diffs[r] = metric(yy[r], a[idx[r]]) - metric(yy[r], b[idx[r]])
+    # The same draws as metrics.bootstrap_ci, evaluated on every resample at once from multiplicities.
+    counts = _counts if _counts is not None else metrics.resample_counts(y.size, n_resamples, random_state)
+    both = (counts @ y > 0) & (counts @ (1 - y) > 0)  # resamples that hold both classes
+    diffs = metrics.on_resamples(metric, y, a, counts) - metrics.on_resamples(metric, y, b, counts)
     diffs = diffs[both & np.isfinite(diffs)]
     if diffs.size == 0:
         return point, math.nan, math.nan
     tail = (1 - confidence) / 2 * 100
     low, high = np.percentile(diffs, [tail, 100 - tail])
     return point, float(min(low, point)), float(max(high, point))
-
-
-def _batched_auroc(y: np.ndarray, score: np.ndarray) -> np.ndarray:
-    """AUROC of each row by the rank-sum (Mann-Whitney) identity, ties counted half.
-
-    Args:
-        y: (R, n) 0/1 labels.
-        score: (R, n) scores.
-
-    Returns:
-        (R,) AUROC; NaN where a row holds one class.
-    """
-    from scipy.stats import rankdata
-
-    ranks = rankdata(score, axis=1)
-    n_pos = y.sum(axis=1)
-    n_neg = y.shape[1] - n_pos
-    u = (ranks * y).sum(axis=1) - n_pos * (n_pos + 1) / 2
-    return np.divide(u, n_pos * n_neg, out=np.full(len(y), math.nan), where=(n_pos * n_neg) > 0)
 
 
 def separated(low: float, high: float) -> bool:
@@ -145,6 +123,8 @@ def paired_differences(
         if e["dataset"] == name
     }
     levels = list(dict.fromkeys(noise for noise, _ in scores))
+    y_test = np.asarray(y_test).astype(int)
+    counts = metrics.resample_counts(y_test.size, n_resamples, seed) if y_test.size >= 2 else None
     rows = []
     for noise in levels:
         for key, fn in COMPARED_METRICS.items():
@@ -157,7 +137,7 @@ def paired_differences(
                 if b is None or (noise, a) not in scores or (noise, b) not in scores:
                     continue
                 point, low, high = paired_bootstrap_ci(
-                    fn, y_test, scores[(noise, a)], scores[(noise, b)], n_resamples, confidence, seed
+                    fn, y_test, scores[(noise, a)], scores[(noise, b)], n_resamples, confidence, seed, counts
                 )
                 rows.append(
                     {
@@ -218,20 +198,16 @@ def episodes_to_separate(per_episode_sd: float, difference: float, z: float = 1.
     return (z * per_episode_sd / abs(difference)) ** 2
 
 
-def _fit_score(detector, inputs, data) -> np.ndarray:
-    from .detectors import false_success_score
+def _submit_seed(pool, cls: type, seed: int, inputs, data):
+    from .fitting import factory, take
 
-    take = (
-        (lambda idx: inputs[idx])
-        if isinstance(inputs, np.ndarray)
-        else (lambda idx: [inputs[i] for i in idx])
+    return pool.submit(
+        factory(cls, seed), take(inputs, data.train), data.y[data.train], take(inputs, data.test)
     )
-    detector.fit(take(data.train), data.y[data.train])
-    return false_success_score(detector, take(data.test))
 
 
 def model_seed_spread(
-    name: str, data, fitted: Sequence[tuple], per_task: Sequence[dict], noise: str, seed: int
+    name: str, data, fitted: Sequence[tuple], per_task: Sequence[dict], noise: str, seed: int, pool=None
 ) -> list[dict]:
     """Each detector refit with :data:`N_MODEL_SEEDS` seeds on the same split, at one noise level.
 
@@ -242,26 +218,35 @@ def model_seed_spread(
         per_task: The dataset's ``per_task`` entries, for the first seed's test-set intervals.
         noise: The noise level of ``fitted``.
         seed: The run's seed; the model seeds are ``seed .. seed + N_MODEL_SEEDS - 1``.
+        pool: Where the refits run (:class:`eval.fitting.FitPool`); None runs them here.
 
     Returns:
         One row per (detector, metric of :data:`COMPARED_METRICS`): ``dataset``, ``noise``,
         ``detector``, ``metric``, ``seeds``, ``values`` (one per seed), ``spread``
-        (:func:`seed_spread`) and ``test_ci`` (the first seed's bootstrap interval). A detector
-        without a ``random_state`` parameter gets its one value.
+        (:func:`seed_spread`), ``seed_used`` and ``test_ci`` (the first seed's bootstrap interval).
+        A detector whose fit draws on no seed (:func:`eval.detectors.uses_seed`) gets its one value.
     """
+    from .detectors import uses_seed
+    from .fitting import Inline
+
+    pool = pool or Inline()
     y_test = data.y[data.test]
     intervals = {
         e["detector"]: e["aggregated"] for e in per_task if e["noise"] == noise and e["dataset"] == name
     }
+    # A seed the fit never draws on would refit the same model, so only the others are refit.
+    used = {cls: uses_seed(cls(), len(data.train)) for cls, *_ in fitted}
+    refits = {
+        (cls, s): _submit_seed(pool, cls, s, inputs, data)
+        for cls, _, inputs, _ in fitted
+        if used[cls]
+        for s in range(seed + 1, seed + N_MODEL_SEEDS)
+    }
     rows = []
-    for cls, detector_name, inputs, score in fitted:
-        scores = [score]
-        seeds = [seed]
-        probe = cls()
-        if hasattr(probe, "get_params") and "random_state" in probe.get_params():
-            for s in range(seed + 1, seed + N_MODEL_SEEDS):
-                scores.append(_fit_score(cls().set_params(random_state=s), inputs, data))
-                seeds.append(s)
+    for cls, detector_name, _, score in fitted:
+        seed_used = used[cls]
+        seeds = [seed, *(range(seed + 1, seed + N_MODEL_SEEDS) if seed_used else ())]
+        scores = [score, *(refits[(cls, s)].result()[0] for s in seeds[1:])]
         for key, fn in COMPARED_METRICS.items():
             values = [float(fn(y_test, sc)) for sc in scores]
             rows.append(
@@ -271,6 +256,7 @@ def model_seed_spread(
                     "detector": detector_name,
                     "metric": key,
                     "seeds": seeds,
+                    "seed_used": seed_used,
                     "values": values,
                     "spread": seed_spread(values),
                     "test_ci": intervals.get(detector_name, {}).get(key),
@@ -333,7 +319,9 @@ def seed_study_sizes(name: str, y_test: np.ndarray, per_task: Sequence[dict], no
     return rows
 
 
-def measure_dataset(name: str, data, per_task: Sequence[dict], fitted: Sequence[tuple], cfg) -> dict:
+def measure_dataset(
+    name: str, data, per_task: Sequence[dict], fitted: Sequence[tuple], cfg, pool=None
+) -> dict:
     """Every measurement of this module for one dataset, for ``results["datasets"][i]["measurement"]``.
 
     Args:
@@ -342,6 +330,7 @@ def measure_dataset(name: str, data, per_task: Sequence[dict], fitted: Sequence[
         per_task: Its ``per_task`` entries, every noise level.
         fitted: ``(cls, detector_name, inputs, score)`` per detector at the first noise level.
         cfg: The run (``eval.config.EvalConfig``).
+        pool: Where the model-seed refits run (:class:`eval.fitting.FitPool`); None runs them here.
 
     Returns:
         ``{"paired_differences", "model_seed_spread", "seed_study_sizes", "window_definitions"}``.
@@ -354,7 +343,7 @@ def measure_dataset(name: str, data, per_task: Sequence[dict], fitted: Sequence[
         "paired_differences": paired_differences(
             name, y_test, per_task, cfg.n_bootstrap, cfg.confidence, cfg.seed
         ),
-        "model_seed_spread": model_seed_spread(name, data, fitted, per_task, first, cfg.seed),
+        "model_seed_spread": model_seed_spread(name, data, fitted, per_task, first, cfg.seed, pool),
         "seed_study_sizes": seed_study_sizes(name, y_test, per_task, first),
         "window_definitions": window_definition_table(data.episodes, data.y),
     }

@@ -126,7 +126,7 @@ def cross_fit(
     inner_folds: int,
     seed: int,
     score_fn,
-    map_fn=map,
+    pool=None,
     n_calibrators: int | None = DEFAULT_CALIBRATORS,
 ):
     """Out-of-fold calibrated scores for every episode.
@@ -140,8 +140,8 @@ def cross_fit(
             the rest of the training set and calibrates it on the split).
         seed: Seed of the inner splits.
         score_fn: ``(fitted detector, inputs) -> (m,) false-success scores``.
-        map_fn: ``map``-like function that runs the independent fits (e.g. an executor's ``map``);
-            the result does not depend on it.
+        pool: Where the independent fits run (:class:`eval.fitting.FitPool`); None runs them here,
+            one after the other. The result does not depend on it.
         n_calibrators: How many of the ``inner_folds`` splits each fit and calibrate a detector (the
             fold's score is their mean); None for all of them.
 
@@ -149,6 +149,15 @@ def cross_fit(
         ``(calibrated, raw)``: (n,) calibrated out-of-fold probabilities, and (n,) the uncalibrated
         out-of-fold scores (mean of the same inner detectors' raw scores), for comparison.
     """
+    return _collect(
+        *_submit(make_detector, inputs, y, fold, inner_folds, seed, score_fn, pool, n_calibrators)
+    )
+
+
+def _submit(make_detector, inputs, y, fold, inner_folds, seed, score_fn, pool, n_calibrators):
+    """Schedule :func:`cross_fit`'s fits; returns what :func:`_collect` needs."""
+    from .fitting import Inline, take
+
     y = np.asarray(y).astype(int)
     tasks = []  # (held-out fold, fit positions, calibration positions, share of the fold's score)
     for k in np.unique(fold):
@@ -161,22 +170,23 @@ def cross_fit(
         parts = parts[: n_calibrators or parts.size]
         tasks += [(held_out, train[inner != j], train[inner == j], 1 / parts.size) for j in parts]
 
-    def run(task):
-        held_out, fit_idx, cal_idx, share = task
-        detector = make_detector().fit(_take(inputs, fit_idx), y[fit_idx])
-        scores = score_fn(detector, _take(inputs, np.r_[cal_idx, held_out]))
-        cal_raw, out_raw = scores[: cal_idx.size], scores[cal_idx.size :]
-        return platt(cal_raw, y[cal_idx])(out_raw) * share, out_raw * share
+    pool = pool or Inline()
+    jobs = [
+        pool.submit(make_detector, take(inputs, fit), y[fit], take(inputs, np.r_[cal, held_out]), score_fn)
+        for held_out, fit, cal, _ in tasks
+    ]
+    return y, tasks, jobs
 
+
+def _collect(y: np.ndarray, tasks: list, jobs: list):
+    """Platt-calibrate each fit's held-out scores on its calibration split and average them per fold."""
     calibrated, raw = np.zeros(y.size), np.zeros(y.size)
-    for (held_out, *_), (cal, out_raw) in zip(tasks, map_fn(run, tasks), strict=True):
-        calibrated[held_out] += cal
-        raw[held_out] += out_raw
+    for (held_out, _, cal_idx, share), job in zip(tasks, jobs, strict=True):
+        scores = job.result()[0]
+        cal_raw, out_raw = scores[: cal_idx.size], scores[cal_idx.size :]
+        calibrated[held_out] += platt(cal_raw, y[cal_idx])(out_raw) * share
+        raw[held_out] += out_raw * share
     return calibrated, raw
-
-
-def _take(inputs, idx: np.ndarray):
-    return inputs[idx] if isinstance(inputs, np.ndarray) else [inputs[i] for i in idx]
 
 
 def reliability(y: np.ndarray, score: np.ndarray, n_bins: int = RELIABILITY_BINS) -> dict:
@@ -309,7 +319,7 @@ def curate_dataset(
     seed: int = 42,
     n_resamples: int = N_RESAMPLES,
     confidence: float = CONFIDENCE,
-    n_jobs: int | None = None,
+    pool=None,
 ) -> dict:
     """Curation scores and their evaluation for one dataset and every detector.
 
@@ -325,7 +335,8 @@ def curate_dataset(
         seed: Seed of the folds (the detectors carry their own).
         n_resamples: Bootstrap resamples of the operating points.
         confidence: Their interval confidence level.
-        n_jobs: Threads that run the fits, None for one per CPU (the scores do not depend on it).
+        pool: Where the fits run (:class:`eval.fitting.FitPool`); None runs them here, one after the
+            other. The scores do not depend on it.
 
     Returns:
         ``{"n_folds", "inner_folds", "calibration", "default_threshold", "drop_fractions",
@@ -334,21 +345,17 @@ def curate_dataset(
         calibrated and the uncalibrated scores), ``operating_points`` and ``per_episode``
         (``{"episode_index", "score", "fold"}`` column lists).
     """
-    import os
-    from concurrent.futures import ThreadPoolExecutor
-
     from .metrics import auroc
 
     y, episode_index = np.asarray(y).astype(int), np.asarray(episode_index).astype(int)
     fold = fold_assignment(y, n_folds, seed)
     entries = []
-    # The fits are independent and the trees release the GIL while they grow, so they run in
-    # ``n_jobs`` threads (the paper's detectors put each fit on one OpenMP thread themselves).
-    with ThreadPoolExecutor(n_jobs or os.cpu_count() or 1) as pool:
-        fitted = [
-            cross_fit(make, inputs, y, fold, inner_folds, seed, score_fn, pool.map, n_calibrators)
-            for _, make, inputs, score_fn in detectors
-        ]
+    # Every detector's fits are scheduled before any is waited for, so the pool never runs dry.
+    submitted = [
+        _submit(make, inputs, y, fold, inner_folds, seed, score_fn, pool, n_calibrators)
+        for _, make, inputs, score_fn in detectors
+    ]
+    fitted = [_collect(*jobs) for jobs in submitted]
     for (name, *_), (calibrated, raw) in zip(detectors, fitted, strict=True):
         entries.append(
             {

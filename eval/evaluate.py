@@ -11,12 +11,10 @@ and the detectors of the first noise level are refit and rescored on them: the t
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import logging
 import math
-import os
 import time
 from collections import defaultdict
 from concurrent.futures import ThreadPoolExecutor
@@ -29,7 +27,7 @@ from .compare import measure_dataset
 from .config import EvalConfig
 from .criteria import CRITERIA_KEY, episode_labels
 from .curation import curate_dataset
-from .data.load import TaskData, load_task
+from .data.load import TaskData, load_tasks
 from .detectors import (
     BUILTIN_DETECTORS,
     Detector,
@@ -40,6 +38,7 @@ from .detectors import (
     load_detector,
 )
 from .features import feature_blocks, feature_names, joint_rms, stack_channel, window_features
+from .fitting import FitPool, factory, make_detector, shared_pool, take
 from .noise import NoiseLevel, apply_level, parse_level
 from .outcomes import example_episodes, outcome_summary
 
@@ -62,16 +61,6 @@ def aggregate(y_true: np.ndarray, score: np.ndarray, cfg: EvalConfig) -> dict:
     )
 
 
-def _instantiate(cls: type, seed: int):
-    try:
-        detector = cls()
-    except TypeError as err:
-        raise ValueError(f"detector {cls.__name__} must be constructible without arguments: {err}") from err
-    if hasattr(detector, "get_params") and "random_state" in detector.get_params():
-        detector.set_params(random_state=seed)
-    return detector
-
-
 def _inputs(detector, episodes: list, blocks: dict):
     """Feature matrix for built-in block detectors (shared, computed once), else the episodes."""
     builtin = isinstance(detector, Detector) and type(detector).featurize is Detector.featurize
@@ -80,25 +69,24 @@ def _inputs(detector, episodes: list, blocks: dict):
     return episodes
 
 
-def _take(inputs, idx: np.ndarray):
-    return inputs[idx] if isinstance(inputs, np.ndarray) else [inputs[i] for i in idx]
-
-
-def run_detector(detector, inputs, data: TaskData) -> tuple[np.ndarray, float]:
-    """Fit on the train split, score the test split.
+def submit_split(pool, cls: type, inputs, data: TaskData, cfg: EvalConfig, y: np.ndarray | None = None):
+    """Schedule one detector's fit on the train split and its scoring of the test split.
 
     Args:
-        detector: An unfitted detector.
+        pool: A :class:`eval.fitting.FitPool` (or :class:`eval.fitting.Inline`).
+        cls: The detector class (instantiated with ``cfg.seed``).
         inputs: All episodes of ``data``, or their (n, n_features) feature matrix.
         data: The dataset (split and labels).
+        cfg: The run.
+        y: (n,) labels to fit on in place of ``data.y``.
 
     Returns:
-        ``(score, seconds)``: (n_test,) false-success scores and the fit-and-score time.
+        A future of ``(score, seconds)``: (n_test,) false-success scores and the fit-and-score time.
     """
-    start = time.perf_counter()
-    detector.fit(_take(inputs, data.train), data.y[data.train])
-    score = false_success_score(detector, _take(inputs, data.test))
-    return score, time.perf_counter() - start
+    y = data.y if y is None else y
+    return pool.submit(
+        factory(cls, cfg.seed), take(inputs, data.train), y[data.train], take(inputs, data.test)
+    )
 
 
 def diagnostics(episodes: list, y: np.ndarray, blocks: dict) -> dict:
@@ -141,38 +129,53 @@ def diagnostics(episodes: list, y: np.ndarray, blocks: dict) -> dict:
     return {"per_window": per_window, "per_joint": per_joint, "per_feature": per_feature}
 
 
-def controls(data: TaskData, blocks: dict, cfg: EvalConfig) -> dict:
-    """Two chance-level controls: proprioception on shuffled train labels, and the leak audit.
+def submit_controls(pool, data: TaskData, blocks: dict, cfg: EvalConfig) -> dict:
+    """Schedule two chance-level controls: proprioception on shuffled train labels, and the leak audit.
 
     The leak audit fits :class:`EpisodeIndexDetector` in cross-validation within the train split (an
     ordering of labels by index would show there) besides its test-split score in ``per_task``.
+
+    Returns:
+        Futures for :func:`collect_controls`.
     """
-    from sklearn.model_selection import StratifiedKFold, cross_val_predict
+    from sklearn.model_selection import StratifiedKFold
 
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 1]))
-    shuffled = ProprioDetector(random_state=cfg.seed).fit(
-        blocks["proprio"][data.train], rng.permutation(data.y[data.train])
-    )
-    y_test = data.y[data.test]
-    out = {
-        "shuffled_labels": aggregate(y_test, false_success_score(shuffled, blocks["proprio"][data.test]), cfg)
+    shuffled = rng.permutation(data.y[data.train])
+    proprio = blocks["proprio"]
+    jobs = {
+        "shuffled": pool.submit(
+            factory(ProprioDetector, cfg.seed), proprio[data.train], shuffled, proprio[data.test]
+        ),
+        "folds": [],
     }
     y_train = data.y[data.train]
     n_splits = min(5, int(np.bincount(y_train, minlength=2).min()))
-    cv_auroc = math.nan
     if n_splits >= 2:
         index = blocks["episode_index"][data.train]
         cv = StratifiedKFold(n_splits, shuffle=True, random_state=cfg.seed)
-        proba = cross_val_predict(
-            EpisodeIndexDetector(random_state=cfg.seed), index, y_train, cv=cv, method="predict_proba"
-        )
-        cv_auroc = metrics.auroc(y_train, proba[:, 1])
+        for fit, held in cv.split(index, y_train):
+            make = factory(EpisodeIndexDetector, cfg.seed)
+            jobs["folds"].append((held, pool.submit(make, index[fit], y_train[fit], index[held])))
+    return jobs
+
+
+def collect_controls(jobs: dict, data: TaskData, cfg: EvalConfig) -> dict:
+    """The controls' results: ``shuffled_labels`` (aggregated) and ``leak_audit_train_cv_auroc``."""
+    out = {"shuffled_labels": aggregate(data.y[data.test], jobs["shuffled"].result()[0], cfg)}
+    cv_auroc = math.nan
+    if jobs["folds"]:
+        y_train = data.y[data.train]
+        proba = np.zeros(y_train.size)
+        for held, job in jobs["folds"]:
+            proba[held] = job.result()[0]
+        cv_auroc = metrics.auroc(y_train, proba)
     out["leak_audit_train_cv_auroc"] = cv_auroc
     return out
 
 
-def tolerance_sensitivity(name: str, data: TaskData, noise: str, fitted: list[tuple], cfg: EvalConfig):
-    """Table II again, with labels re-derived from the outcome columns at each tolerance scale.
+def submit_tolerance(pool, data: TaskData, first: list[tuple], cfg: EvalConfig) -> list[tuple]:
+    """Schedule Table II again, with labels re-derived from the outcome columns at each tolerance scale.
 
     At scale 1 and at each of ``cfg.tolerance_scales`` the kept episodes' labels are recomputed from
     the attempts table (:func:`eval.criteria.episode_labels`); every detector is refit on the same
@@ -180,10 +183,37 @@ def tolerance_sensitivity(name: str, data: TaskData, noise: str, fitted: list[tu
     equal the recorded ones, the first-level scores are reused instead of refitting.
 
     Args:
-        name: The dataset's report name.
+        pool: Where the fits run (:class:`eval.fitting.FitPool`).
         data: The dataset; ``data.criteria`` must not be None.
+        first: ``(cls, detector_name, inputs)`` per detector at the first noise level.
+        cfg: The run.
+
+    Returns:
+        ``(scale, labels, [(detector_name, future or None)])`` per scale, for :func:`collect_tolerance`;
+        None where the first level's fit is reused.
+    """
+    ep_ids = [e.episode_index for e in data.episodes]
+    jobs = []
+    for scale in (1.0, *cfg.tolerance_scales):
+        y = (~episode_labels(data.attempts, data.criteria, ep_ids, scale)).astype(int)
+        same = np.array_equal(y, data.y)
+        fits = [
+            (det, None if same else submit_split(pool, cls, inputs, data, cfg, y))
+            for cls, det, inputs in first
+        ]
+        jobs.append((scale, y, fits))
+    return jobs
+
+
+def collect_tolerance(name: str, data: TaskData, noise: str, jobs: list, recorded: dict, cfg: EvalConfig):
+    """The tolerance-sensitivity rows of :func:`submit_tolerance`'s fits.
+
+    Args:
+        name: The dataset's report name.
+        data: The dataset.
         noise: The noise level the inputs were computed at (the first).
-        fitted: ``(cls, detector_name, inputs, score)`` per detector at that level.
+        jobs: :func:`submit_tolerance`'s result.
+        recorded: Detector name -> its (n_test,) first-level scores on the recorded labels.
         cfg: The run.
 
     Returns:
@@ -191,15 +221,10 @@ def tolerance_sensitivity(name: str, data: TaskData, noise: str, fitted: list[tu
         whose label differs from the recorded ``gt_success``), ``false_success_rate`` over kept
         episodes and ``aggregated`` as in ``per_task``.
     """
-    ep_ids = [e.episode_index for e in data.episodes]
     rows = []
-    for scale in (1.0, *cfg.tolerance_scales):
-        y = (~episode_labels(data.attempts, data.criteria, ep_ids, scale)).astype(int)
-        relabelled = dataclasses.replace(data, y=y)
-        for cls, detector, inputs, recorded_score in fitted:
-            score = recorded_score
-            if not np.array_equal(y, data.y):
-                score, _ = run_detector(_instantiate(cls, cfg.seed), inputs, relabelled)
+    for scale, y, fits in jobs:
+        for detector, job in fits:
+            score = recorded[detector] if job is None else job.result()[0]
             rows.append(
                 {
                     "dataset": name,
@@ -260,7 +285,9 @@ def across_seeds(per_task: list[dict]) -> list[dict]:
     return out
 
 
-def _evaluate_dataset(name: str, data: TaskData, levels: list[NoiseLevel], classes: list, cfg: EvalConfig):
+def _evaluate_dataset(
+    name: str, data: TaskData, levels: list[NoiseLevel], classes: list, cfg: EvalConfig, pool
+):
     from .report.markdown import composition
 
     y_test = data.y[data.test]
@@ -305,71 +332,76 @@ def _evaluate_dataset(name: str, data: TaskData, levels: list[NoiseLevel], class
     }
     per_task, sensitivity, fitted = [], [], []
     # (class, feature hash) -> fit: a detector whose features a noise level leaves alone is not refit.
-    # The fits are independent and the trees release the GIL, so they run in threads while the next
-    # level's features are computed; results are collected in order, so nothing depends on timing.
-    done, pending, curation = {}, [], None
-    # The curation's cross-fitting needs only the first level's inputs, so it runs beside the rest.
-    side = ThreadPoolExecutor(1)
-    with ThreadPoolExecutor(os.cpu_count() or 1) as pool:
-        for level in levels:
-            episodes = apply_level(data.episodes, level, cfg.seed)
-            blocks = {**feature_blocks(episodes, ("proprio", "effort")), **static}
-            summary["diagnostics"][level.name] = diagnostics(episodes, data.y, blocks)
-            if level is levels[0]:
-                summary["controls"] = controls(data, blocks, cfg)
-                summary["controls"]["noise"] = level.name
-            for cls in classes:
-                detector = _instantiate(cls, cfg.seed)
-                inputs = _inputs(detector, episodes, blocks)
-                key = (
-                    (cls, hashlib.sha1(inputs.tobytes()).hexdigest())
-                    if isinstance(inputs, np.ndarray)
-                    else (cls, level.name)
-                )
-                if key not in done:
-                    done[key] = pool.submit(run_detector, detector, inputs, data)
-                pending.append((level, cls, detector_name(detector), inputs, done[key]))
-            if level is levels[0] and cfg.curation_folds:
-                first = [(cls, det, inputs) for _, cls, det, inputs, _ in pending]
-                curation = side.submit(_curate, data, first, cfg)
-        for level, cls, detector, inputs, job in pending:
-            score, seconds = job.result()
-            if level is levels[0]:
-                fitted.append((cls, detector, inputs, score))
-            per_task.append(
-                {
-                    "dataset": name,
-                    "task": data.task,
-                    "slip": data.slip,
-                    "seed": data.seed,
-                    "detector": detector,
-                    "noise": level.name,
-                    "fit_score_s": seconds,
-                    "aggregated": aggregate(y_test, score, cfg),
-                    "per_episode": [
-                        {"episode_index": data.episodes[i].episode_index, "score": float(s)}
-                        for i, s in zip(data.test, score, strict=True)
-                    ],
-                }
+    # Every fit of the dataset is scheduled on the pool before any result is waited for, while the
+    # next level's features are computed here; results are collected in order, so nothing depends
+    # on timing or on where a fit ran.
+    done, pending, curation, control_jobs, tolerance_jobs = {}, [], None, None, None
+    side = ThreadPoolExecutor(1)  # the curation waits for its own fits beside the rest
+    for level in levels:
+        episodes = apply_level(data.episodes, level, cfg.seed)
+        blocks = {**feature_blocks(episodes, ("proprio", "effort")), **static}
+        summary["diagnostics"][level.name] = diagnostics(episodes, data.y, blocks)
+        if level is levels[0]:
+            control_jobs = submit_controls(pool, data, blocks, cfg)
+            summary["controls"] = None
+        for cls in classes:
+            detector = make_detector(cls, cfg.seed)
+            inputs = _inputs(detector, episodes, blocks)
+            key = (
+                (cls, hashlib.sha1(inputs.tobytes()).hexdigest())
+                if isinstance(inputs, np.ndarray)
+                else (cls, level.name)
             )
+            if key not in done:
+                done[key] = submit_split(pool, cls, inputs, data, cfg)
+            pending.append((level, cls, detector_name(detector), inputs, done[key]))
+        if level is levels[0]:
+            first = [(cls, det, inputs) for _, cls, det, inputs, _ in pending]
+            if data.criteria is not None:
+                tolerance_jobs = submit_tolerance(pool, data, first, cfg)
+            if cfg.curation_folds:
+                curation = side.submit(_curate, data, first, cfg, pool)
+    for level, cls, detector, inputs, job in pending:
+        score, seconds = job.result()
+        if level is levels[0]:
+            fitted.append((cls, detector, inputs, score))
+        per_task.append(
+            {
+                "dataset": name,
+                "task": data.task,
+                "slip": data.slip,
+                "seed": data.seed,
+                "detector": detector,
+                "noise": level.name,
+                "fit_score_s": seconds,
+                "aggregated": aggregate(y_test, score, cfg),
+                "per_episode": [
+                    {"episode_index": data.episodes[i].episode_index, "score": float(s)}
+                    for i, s in zip(data.test, score, strict=True)
+                ],
+            }
+        )
+    summary["controls"] = {**collect_controls(control_jobs, data, cfg), "noise": levels[0].name}
     logger.info("%s: %d noise levels done", name, len(levels))
-    if data.criteria is not None:
-        sensitivity = tolerance_sensitivity(name, data, levels[0].name, fitted, cfg)
+    if tolerance_jobs is not None:
+        recorded = {det: score for _, det, _, score in fitted}
+        sensitivity = collect_tolerance(name, data, levels[0].name, tolerance_jobs, recorded, cfg)
     # Paired differences, model-seed spread, seed-study sizes, Table III definitions (eval/compare.py).
-    summary["measurement"] = measure_dataset(name, data, per_task, fitted, cfg)
+    summary["measurement"] = measure_dataset(name, data, per_task, fitted, cfg, pool)
     if curation is not None:
         summary["curation"] = curation.result()
     side.shutdown()
     return summary, per_task, sensitivity
 
 
-def _curate(data: TaskData, first: list[tuple], cfg: EvalConfig) -> dict:
+def _curate(data: TaskData, first: list[tuple], cfg: EvalConfig, pool) -> dict:
     """Out-of-fold calibrated scores for every episode (:mod:`eval.curation`), from the first level's inputs.
 
     Args:
         data: The dataset.
         first: ``(class, detector name, inputs)`` per detector at the first noise level.
         cfg: The run.
+        pool: Where the fits run.
 
     Returns:
         :func:`eval.curation.curate_dataset`'s result, with ``seconds`` it took.
@@ -378,14 +410,12 @@ def _curate(data: TaskData, first: list[tuple], cfg: EvalConfig) -> dict:
     out = curate_dataset(
         data.y,
         np.array([e.episode_index for e in data.episodes]),
-        [
-            (det, lambda cls=cls: _instantiate(cls, cfg.seed), inputs, false_success_score)
-            for cls, det, inputs in first
-        ],
+        [(det, factory(cls, cfg.seed), inputs, false_success_score) for cls, det, inputs in first],
         n_folds=cfg.curation_folds,
         seed=cfg.seed,
         n_resamples=cfg.n_bootstrap,
         confidence=cfg.confidence,
+        pool=pool,
     )
     out["seconds"] = time.perf_counter() - start
     return out
@@ -490,11 +520,13 @@ def write_png(path: Path, frame: np.ndarray) -> Path:
     return path
 
 
-def evaluate(cfg: EvalConfig) -> dict:
+def evaluate(cfg: EvalConfig, fits: FitPool | None = None) -> dict:
     """Run the whole evaluation and write its outputs.
 
     Args:
         cfg: The run.
+        fits: Where the detector fits run; None for this process's shared :class:`eval.fitting.FitPool`
+            (the results do not depend on it).
 
     Returns:
         The results dict (also written to ``cfg.out/results.json``; NaN there is written as null).
@@ -512,13 +544,12 @@ def evaluate(cfg: EvalConfig) -> dict:
         raise FileExistsError(f"out must be a directory, got the file {str(out)!r}")
     levels = [parse_level(name) for name in cfg.noise]
     classes = list(BUILTIN_DETECTORS) + [load_detector(spec) for spec in cfg.detectors]
-    names = [detector_name(_instantiate(c, cfg.seed)) for c in classes]
+    names = [detector_name(make_detector(c, cfg.seed)) for c in classes]
     if len(set(names)) != len(names):
         raise ValueError(f"detectors must have distinct names, got {names!r}")
-    # Everything is checked before anything is written. The datasets load in threads: arrow reads and
-    # video decoding release the GIL.
-    with ThreadPoolExecutor(min(len(cfg.roots), os.cpu_count() or 1)) as pool:
-        datasets = list(pool.map(load_task, cfg.roots))
+    # The fit workers start (and import scikit-learn) while the datasets load.
+    fits = (fits or shared_pool()).start()
+    datasets = load_tasks(cfg.roots)  # everything is checked before anything is written
     load_s = time.perf_counter() - start
     results = {
         "config": cfg.to_dict(),
@@ -532,8 +563,16 @@ def evaluate(cfg: EvalConfig) -> dict:
         "notes": [],
     }
     frames = {}  # example final frames to write beside the report: file name -> (H, W, 3) uint8
-    for name, data in zip(dataset_names(datasets), datasets, strict=True):
-        summary, per_task, sensitivity = _evaluate_dataset(name, data, levels, classes, cfg)
+    names = dataset_names(datasets)
+    # Each dataset schedules its fits from its own thread, so the workers never wait for one
+    # dataset's features; the results are taken in dataset order.
+    with ThreadPoolExecutor(len(datasets)) as pool:
+        jobs = [
+            pool.submit(_evaluate_dataset, name, data, levels, classes, cfg, fits)
+            for name, data in zip(names, datasets, strict=True)
+        ]
+        evaluated = [job.result() for job in jobs]
+    for data, (summary, per_task, sensitivity) in zip(datasets, evaluated, strict=True):
         results["datasets"].append(summary)
         results["per_task"].extend(per_task)
         results["tolerance_sensitivity"].extend(sensitivity)

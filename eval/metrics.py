@@ -339,7 +339,7 @@ def aggregate(
     decision = decide(score) if predicted_label is None else np.asarray(predicted_label)
     out: dict = {"n_test": int(len(y)), "n_false_success": int(np.sum(y))}
     # Every metric sees the same resamples (bootstrap_ci draws them from the same seed); drawn once.
-    counts = _resample_counts(len(y), n_resamples, random_state) if len(y) >= 2 else None
+    counts = resample_counts(len(y), n_resamples, random_state) if len(y) >= 2 else None
     for m in METRICS:
         point, low, high = bootstrap_ci(
             m.function,
@@ -355,7 +355,7 @@ def aggregate(
     return out
 
 
-def _resample_counts(n: int, n_resamples: int, random_state: int) -> np.ndarray:
+def resample_counts(n: int, n_resamples: int, random_state: int) -> np.ndarray:
     """(n_resamples, n) multiplicities of each episode in each bootstrap resample.
 
     The resampled indices are drawn as ``scipy.stats.bootstrap(paired=True)`` draws them,
@@ -364,6 +364,29 @@ def _resample_counts(n: int, n_resamples: int, random_state: int) -> np.ndarray:
     idx = np.random.default_rng(random_state).integers(0, n, (n_resamples, n))
     counts = np.bincount((idx + np.arange(n_resamples)[:, None] * n).ravel(), minlength=n_resamples * n)
     return counts.reshape(n_resamples, n).astype(float)
+
+
+def on_resamples(metric: Callable, y: np.ndarray, s: np.ndarray, counts: np.ndarray, **metric_kwargs):
+    """A metric on every bootstrap resample, the resamples given as (R, n) episode multiplicities.
+
+    This module's metrics run vectorized over all resamples at once; any other metric is called once
+    per resample on the resampled episodes.
+
+    Args:
+        metric: ``metric(y_true, score, **metric_kwargs) -> float``.
+        y: (n,) 0/1 labels.
+        s: (n,) scores.
+        counts: (R, n) multiplicities, from :func:`resample_counts`.
+        **metric_kwargs: Passed to ``metric``.
+
+    Returns:
+        (R,) float values; NaN where the metric is undefined on a resample.
+    """
+    from_counts = _FROM_COUNTS.get(metric)
+    if from_counts is not None:
+        return np.asarray(from_counts(y, s, counts, **metric_kwargs), dtype=float)
+    rows = [np.repeat(np.arange(y.size), c.astype(int)) for c in counts]
+    return np.array([metric(y[r], s[r], **metric_kwargs) for r in rows], dtype=float)
 
 
 def bootstrap_ci(
@@ -405,15 +428,8 @@ def bootstrap_ci(
         return point, float("nan"), float("nan")
     # Every resample is evaluated at once from its episode multiplicities (eval computes a few hundred
     # intervals of 2000 resamples each; scipy.stats.bootstrap, same draws, took 40 ms an interval).
-    counts = _counts if _counts is not None else _resample_counts(y.size, n_resamples, random_state)
-    from_counts = _FROM_COUNTS.get(metric)
-    if from_counts is not None:
-        theta = from_counts(y.astype(int), s, counts, **metric_kwargs)
-    else:
-        idx = np.repeat(np.arange(y.size)[None], n_resamples, 0)
-        rows = [np.repeat(i, c.astype(int)) for i, c in zip(idx, counts, strict=True)]
-        theta = np.array([metric(y[r].astype(int), s[r], **metric_kwargs) for r in rows], dtype=float)
-    theta = np.asarray(theta, dtype=float)
+    counts = _counts if _counts is not None else resample_counts(y.size, n_resamples, random_state)
+    theta = on_resamples(metric, y.astype(int), s, counts, **metric_kwargs)
     tail = (1 - confidence) / 2
     low, high = np.quantile(theta, [tail, 1 - tail])
     if not (np.isfinite(low) and np.isfinite(high)):

@@ -13,6 +13,7 @@ is decoded, by seeking to it in the mp4 file and time range that LeRobot's episo
 from __future__ import annotations
 
 import logging
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -370,3 +371,24 @@ def load_task(source: str, decoder: str = "pyav") -> TaskData:
         attempts=attempts,
         criteria=criteria,
     )
+
+
+def load_tasks(roots) -> list[TaskData]:
+    """:func:`load_task` of each root, in threads (arrow reads and video decoding release the GIL).
+
+    Args:
+        roots: Dataset roots or Hub repo ids.
+
+    Returns:
+        One :class:`TaskData` per root, in order.
+    """
+    from concurrent.futures import ThreadPoolExecutor
+
+    from tqdm import tqdm
+
+    # tqdm's thread_map (which `datasets` uses) creates tqdm's class lock if it is missing and
+    # deletes it when done, so a second thread's bar can find it gone (AttributeError: 'tqdm' object
+    # has no attribute '_lock'); a lock that exists before the threads start is left in place.
+    tqdm.get_lock()
+    with ThreadPoolExecutor(max(1, min(len(roots), os.cpu_count() or 1))) as pool:
+        return list(pool.map(load_task, roots))

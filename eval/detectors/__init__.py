@@ -6,11 +6,13 @@
 
 from .base import (
     DEFAULT_MIN_SAMPLES_LEAF,
+    SEEDLESS_UP_TO,
     Detector,
     detector_name,
     false_success_score,
     load_detector,
     min_samples_leaf,
+    uses_seed,
 )
 from .learned import LEARNED_DETECTORS, FrameCNNDetector, TemporalConvDetector
 from .paper import (
@@ -25,6 +27,7 @@ from .paper import (
 __all__ = [
     "BUILTIN_DETECTORS",
     "DEFAULT_MIN_SAMPLES_LEAF",
+    "SEEDLESS_UP_TO",
     "Detector",
     "EpisodeIndexDetector",
     "ForceDetector",
@@ -38,4 +41,5 @@ __all__ = [
     "false_success_score",
     "load_detector",
     "min_samples_leaf",
+    "uses_seed",
 ]

@@ -165,6 +165,25 @@ class Detector(ClassifierMixin, BaseEstimator):
         return tags
 
 
+# scikit-learn's histogram boosting draws on its seed only for early stopping's validation split
+# (``early_stopping="auto"`` turns it on above 10,000 samples), for binning's subsample (above
+# 200,000) and for feature subsampling (``max_features`` < 1, never set here).
+SEEDLESS_UP_TO = 10_000
+
+
+def uses_seed(detector, n_train: int) -> bool:
+    """Whether refitting ``detector`` on ``n_train`` episodes with another ``random_state`` can change it.
+
+    The built-in trees (:class:`Detector`'s own ``fit``) take no randomness up to
+    :data:`SEEDLESS_UP_TO` training episodes; any other detector with a ``random_state`` may.
+    """
+    if not (hasattr(detector, "get_params") and "random_state" in detector.get_params()):
+        return False
+    if isinstance(detector, Detector) and type(detector).fit is Detector.fit:
+        return n_train > SEEDLESS_UP_TO
+    return True
+
+
 def detector_name(detector) -> str:
     """A detector's report name: its ``name`` attribute, else its class name."""
     return getattr(detector, "name", "") or type(detector).__name__

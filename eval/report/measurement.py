@@ -8,6 +8,7 @@ from __future__ import annotations
 import math
 
 from ..compare import N_MODEL_SEEDS
+from ..detectors import SEEDLESS_UP_TO
 
 METRIC_NAMES = {"fs_recall": "FS recall", "balanced_accuracy": "bal. acc.", "auroc": "AUROC"}
 # The paper's Table III (transfer): window -> (mean true, mean false, Cohen's d).
@@ -61,8 +62,8 @@ def _seed_spread(datasets: list[dict]) -> list[str]:
                     d["name"],
                     r["detector"],
                     METRIC_NAMES.get(r["metric"], r["metric"]),
-                    str(s["n"]),
-                    f"{_f(s['mean'])} ± {_f(s['std'])}",
+                    str(s["n"]) if r.get("seed_used", True) else "1 (seed unused)",
+                    f"{_f(s['mean'])} ± {_f(s['std'])}" if s["n"] > 1 else _f(s["mean"]),
                     f"{_f(s['min'])} – {_f(s['max'])}",
                     f"{_f(ci.get('point'))} [{_f(ci.get('ci_low'))}, {_f(ci.get('ci_high'))}]",
                     _f(width),
@@ -141,9 +142,11 @@ def render_measurement(results: dict) -> list[str]:
         "",
         f"Each detector refit with {N_MODEL_SEEDS} values of `random_state` (the run's seed and the next "
         "ones) on the same split, beside the test-set bootstrap interval of the first seed. A detector "
-        "whose seed changes nothing shows SD 0: scikit-learn's histogram gradient boosting draws on its "
-        "seed only to subsample for binning (above 200,000 samples), for early stopping's validation "
-        "split (on above 10,000) and for feature subsampling (max_features, 1.0 by default).",
+        "whose fit draws on no seed is not refit and shows its one seed: scikit-learn's histogram "
+        "gradient boosting, which the built-in detectors use, draws on its seed only to subsample for "
+        f"binning (above 200,000 samples), for early stopping's validation split (on above "
+        f"{SEEDLESS_UP_TO:,} training episodes) and for feature subsampling (max_features, 1.0 here); "
+        "`tests/eval/test_compare.py` refits them with another seed and checks the scores are equal.",
         "",
         *_seed_spread(datasets),
         "",

@@ -7,10 +7,11 @@ Usage::
 It times (1) ``evaluate`` with the default noise ladder and the curation cross-fitting (5 folds, every
 episode) on every root (the budget: at most 30 s for the two 500-episode datasets on the 2-core dev
 machine), with the share of loading and the cross-fitting's own time (it runs beside the ladder),
-(2) the loader alone, and (3) the naive path, ``LeRobotDataset.__getitem__`` over every frame of a few
-episodes (it decodes one video frame per row), and prints the loader's speed-up per episode over the
-naive path. The machine's load average is printed before and after: on a shared machine the timings
-scale with it.
+(2) the same ``evaluate`` with every fit in threads of one process, the baseline of the fit workers
+(``eval/fitting.py``), and prints the ratio, (3) the loader alone, and (4) the naive path,
+``LeRobotDataset.__getitem__`` over every frame of a few episodes (it decodes one video frame per
+row), and prints the loader's speed-up per episode over the naive path. The machine's load
+average is printed before and after: on a shared machine the timings scale with it.
 """
 
 from __future__ import annotations
@@ -43,23 +44,23 @@ def main() -> None:
     )
     parser.add_argument("--root", action="append", required=True, help="dataset root (repeatable)")
     parser.add_argument("--naive-episodes", type=int, default=2, help="episodes read by the naive path")
-    parser.add_argument("--noise", default="clean,quantized,0.01,0.03,0.1")
+    parser.add_argument("--noise", default=None, help="comma-separated levels (default: eval's ladder)")
+    parser.add_argument("--no-baseline", action="store_true", help="skip the threads-only baseline run")
     args = parser.parse_args()
 
     start = time.perf_counter()
-    from eval.config import EvalConfig
+    from eval.config import DEFAULT_NOISE, EvalConfig
     from eval.data.load import load_task
     from eval.evaluate import evaluate
+    from eval.fitting import FitPool
+
+    noise = tuple(args.noise.split(",")) if args.noise else DEFAULT_NOISE
 
     import_s = time.perf_counter() - start
     print(f"load average (1, 5, 15 min) on {os.cpu_count()} cores before: {os.getloadavg()}")
     with tempfile.TemporaryDirectory() as out:
         start = time.perf_counter()
-        results = evaluate(
-            EvalConfig(
-                roots=tuple(args.root), out=str(Path(out) / "eval"), noise=tuple(args.noise.split(","))
-            )
-        )
+        results = evaluate(EvalConfig(roots=tuple(args.root), out=str(Path(out) / "eval"), noise=noise))
         eval_s = time.perf_counter() - start
     n_episodes = sum(d["n_episodes"] for d in results["datasets"])
     print(f"load average (1, 5, 15 min) after: {os.getloadavg()}; timings scale with it")
@@ -67,7 +68,7 @@ def main() -> None:
     timing = results["timing_s"]
     verdict = "within" if eval_s <= 30 else "OVER"
     print(
-        f"evaluate ({len(args.root)} datasets, {n_episodes} episodes, noise {args.noise}, curation "
+        f"evaluate ({len(args.root)} datasets, {n_episodes} episodes, noise {','.join(noise)}, curation "
         f"cross-fitting included): {eval_s:.2f} s wall, {verdict} the 30 s budget"
     )
     load_s, curation_s = timing["load"], timing["curation"]
@@ -78,6 +79,17 @@ def main() -> None:
     )
     fits = [e["fit_score_s"] for e in results["per_task"]]
     print(f"fit+score: {len(fits)} runs, {sum(fits):.2f} s total, {max(fits):.2f} s the slowest")
+    if not args.no_baseline:
+        threads = FitPool(use_processes=False)
+        with tempfile.TemporaryDirectory() as out:
+            start = time.perf_counter()
+            evaluate(EvalConfig(roots=tuple(args.root), out=str(Path(out) / "eval"), noise=noise), threads)
+            threads_s = time.perf_counter() - start
+        threads.close()
+        print(
+            f"baseline, every fit in threads of this process: {threads_s:.2f} s wall; fit workers "
+            f"{threads_s / eval_s:.2f}x faster"
+        )
 
     start = time.perf_counter()
     data = load_task(args.root[0])

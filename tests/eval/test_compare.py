@@ -6,8 +6,9 @@ import numpy as np
 import pytest
 
 from eval import compare, metrics
-from eval.detectors import ProprioDetector
+from eval.detectors import SEEDLESS_UP_TO, ProprioDetector, uses_seed
 from eval.detectors.learned import TemporalConvDetector
+from eval.fitting import factory, fit_and_score, take
 
 
 def _labels(n=120, rate=0.4, seed=0):
@@ -105,6 +106,12 @@ def test_seed_study_sizes_from_paired_hits():
     assert row["n_test_needed"] == pytest.approx((1.96 * hits.std(ddof=1) / 0.2) ** 2 / 0.5)
 
 
+def _fit_score(cls, seed, inputs, data):
+    return fit_and_score(
+        factory(cls, seed), take(inputs, data.train), data.y[data.train], take(inputs, data.test)
+    )[0]
+
+
 def _split_data(n=80, seed=0):
     rng = np.random.default_rng(seed)
     y = (rng.random(n) < 0.5).astype(int)
@@ -112,14 +119,32 @@ def _split_data(n=80, seed=0):
     return SimpleNamespace(y=y, train=np.arange(60), test=np.arange(60, n)), x
 
 
-def test_model_seed_spread_of_trees_is_zero():
-    """The paper-style trees ignore random_state at this size (no subsampling): 5 seeds, SD exactly 0."""
+def test_the_trees_draw_on_no_seed_up_to_the_early_stopping_size():
+    """Refits with other seeds give the same scores, which is why the seed study does not refit them."""
     data, x = _split_data()
-    score = compare._fit_score(ProprioDetector(random_state=42), x, data)
+    scores = [_fit_score(ProprioDetector, s, x, data) for s in range(42, 47)]
+    assert all(np.array_equal(scores[0], other) for other in scores[1:])
+    assert not uses_seed(ProprioDetector(), len(data.train))
+    # Above the size where early stopping turns on, its validation split follows the seed.
+    rng = np.random.default_rng(1)
+    n = SEEDLESS_UP_TO + 1
+    big_y = (rng.random(n) < 0.5).astype(int)
+    big = SimpleNamespace(y=big_y, train=np.arange(n), test=np.arange(50))
+    big_x = rng.normal(size=(n, 3)) + big_y[:, None] * 0.3
+    assert uses_seed(ProprioDetector(), n)
+    a, b = (_fit_score(ProprioDetector, s, big_x, big) for s in (1, 2))
+    assert not np.array_equal(a, b)
+
+
+def test_model_seed_spread_refits_only_what_a_seed_changes():
+    """The trees keep their one seed; a detector that overrides fit is assumed to use its seed."""
+    data, x = _split_data()
+    score = _fit_score(ProprioDetector, 42, x, data)
     rows = compare.model_seed_spread("ds", data, [(ProprioDetector, "proprio", x, score)], [], "clean", 42)
     auroc = next(r for r in rows if r["metric"] == "auroc")
-    assert auroc["seeds"] == [42, 43, 44, 45, 46]
-    assert auroc["spread"]["n"] == 5 and auroc["spread"]["std"] == 0.0
+    assert auroc["seeds"] == [42] and auroc["seed_used"] is False and auroc["spread"]["n"] == 1
+    refit = type("Refit", (ProprioDetector,), {"fit": lambda self, x, y: ProprioDetector.fit(self, x, y)})
+    assert uses_seed(refit(), len(data.train))
 
 
 def test_model_seed_spread_of_a_network_is_not_zero():
@@ -127,7 +152,7 @@ def test_model_seed_spread_of_a_network_is_not_zero():
     data, x = _split_data(n=80)
     seq = np.repeat(x[:, :, None], 16, axis=2).astype(np.float32)  # (n, 6 channels, 16 steps)
     cls = type("SmallTCN", (TemporalConvDetector,), {"__init__": _small_tcn_init})
-    score = compare._fit_score(cls(random_state=42), seq, data)
+    score = _fit_score(cls, 42, seq, data)
     rows = compare.model_seed_spread("ds", data, [(cls, "tcn", seq, score)], [], "clean", 42)
     values = next(r for r in rows if r["metric"] == "auroc")["values"]
     assert len(values) == 5 and len(set(values)) > 1
@@ -137,11 +162,15 @@ def _small_tcn_init(self, random_state=42, n_epochs=3, batch_size=16, learning_r
     TemporalConvDetector.__init__(self, random_state, n_epochs, batch_size, learning_rate, n_threads)
 
 
-def test_batched_auroc_equals_the_metric_row_by_row():
-    """The rank-sum AUROC over resamples equals eval.metrics.auroc on each resample, ties included."""
+def test_paired_interval_equals_the_difference_resample_by_resample():
+    """The vectorized paired interval equals the metric difference computed on each drawn resample."""
     rng = np.random.default_rng(4)
-    y = rng.integers(0, 2, (20, 40))
-    s = np.round(rng.random((20, 40)), 1)  # coarse scores, so ties occur
-    got = compare._batched_auroc(y, s)
-    np.testing.assert_allclose(got, [metrics.auroc(y[r], s[r]) for r in range(20)], atol=1e-12)
-    assert np.isnan(compare._batched_auroc(np.zeros((1, 5), int), np.ones((1, 5))))[0]
+    y = rng.integers(0, 2, 40)
+    a, b = np.round(rng.random(40), 1), np.round(rng.random(40), 1)  # coarse scores, so ties occur
+    for metric in compare.COMPARED_METRICS.values():
+        idx = np.random.default_rng(7).integers(0, 40, (300, 40))
+        diffs = np.array([metric(y[i], a[i]) - metric(y[i], b[i]) for i in idx if 0 < y[i].sum() < 40], float)
+        want = np.percentile(diffs[np.isfinite(diffs)], [2.5, 97.5])
+        point, low, high = compare.paired_bootstrap_ci(metric, y, a, b, n_resamples=300, random_state=7)
+        assert point == pytest.approx(metric(y, a) - metric(y, b))
+        assert (low, high) == pytest.approx((min(want[0], point), max(want[1], point)), abs=1e-12)

@@ -245,8 +245,9 @@ def test_sensitivity_refits_detectors_on_relabelled_episodes(tiny_dataset):
 
     from eval.criteria import episode_labels
     from eval.detectors import ProprioDetector, false_success_score
-    from eval.evaluate import aggregate, tolerance_sensitivity
+    from eval.evaluate import aggregate, collect_tolerance, submit_tolerance
     from eval.features import feature_blocks
+    from eval.fitting import Inline
 
     data = load_task(str(tiny_dataset("insertion")))
     kept = data.attempts[data.attempts["kept"]]
@@ -260,7 +261,8 @@ def test_sensitivity_refits_detectors_on_relabelled_episodes(tiny_dataset):
     cfg = EvalConfig(roots=("x",), out="y", n_bootstrap=100)
     features = feature_blocks(data.episodes, ("proprio",))["proprio"]
     stale = np.full(len(data.test), 0.5)  # the recorded labels' score, valid only where labels agree
-    rows = tolerance_sensitivity("ins", data, "clean", [(ProprioDetector, "proprio", features, stale)], cfg)
+    jobs = submit_tolerance(Inline(), data, [(ProprioDetector, "proprio", features)], cfg)
+    rows = collect_tolerance("ins", data, "clean", jobs, {"proprio": stale}, cfg)
     assert [r["scale"] for r in rows] == [1.0, 0.8, 1.25]
     assert any(r["n_changed"] for r in rows)
     for r in rows:

@@ -11,7 +11,8 @@ import pytest
 from eval import detectors, metrics
 from eval.config import EvalConfig
 from eval.data.load import Episode, TaskData, load_task
-from eval.evaluate import controls, evaluate
+from eval.evaluate import collect_controls, evaluate, submit_controls
+from eval.fitting import Inline
 from tests.eval.test_detectors import synthetic_episodes
 
 OBSERVABLE_FIELDS = {
@@ -160,6 +161,10 @@ def test_leak_audit_scores_at_chance_and_catches_an_ordering_leak():
         abs(metrics.auroc(honest[data.test], detectors.false_success_score(detector, index[data.test])) - 0.5)
         < 0.15
     )
-    assert abs(controls(data, blocks, cfg)["leak_audit_train_cv_auroc"] - 0.5) < 0.15
+    assert abs(_controls(data, blocks, cfg)["leak_audit_train_cv_auroc"] - 0.5) < 0.15
     leaky = (np.arange(200) // 20) % 2  # labels in runs of 20 episodes
-    assert controls(_task_data(leaky, episodes), blocks, cfg)["leak_audit_train_cv_auroc"] > 0.9
+    assert _controls(_task_data(leaky, episodes), blocks, cfg)["leak_audit_train_cv_auroc"] > 0.9
+
+
+def _controls(data, blocks, cfg):
+    return collect_controls(submit_controls(Inline(), data, blocks, cfg), data, cfg)

@@ -6,16 +6,22 @@ either backend can run it, retry it, or run it again after a crash without chang
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import multiprocessing
+import multiprocessing.pool
 import os
 import signal
 import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
+from multiprocessing import resource_tracker
+from multiprocessing.context import SpawnProcess
 
 _PR_SET_PDEATHSIG = 1  # prctl option, <linux/prctl.h>
+# The signals that stop a build: the main process alone acts on them (builder.build), the workers ignore them.
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
 def _call(job):
@@ -24,18 +30,22 @@ def _call(job):
 
 
 def _init_worker(parent_pid: int) -> None:
-    """Set up a pool worker: the main process alone handles Ctrl-C, and a worker dies with it.
+    """Set up a pool worker: the main process alone handles Ctrl-C and SIGTERM, and a worker dies with it.
 
-    Ctrl-C in a terminal sends SIGINT to the whole process group; the workers ignore it, so the main
-    process stops them (:meth:`LocalBackend.close`) and prints one line, instead of every worker printing
-    a KeyboardInterrupt traceback. On Linux a worker also gets SIGKILL when the main process dies, so a
-    worker orphaned by a kill of the main process alone cannot go on writing a unit that the resumed
-    build is redoing.
+    Ctrl-C in a terminal sends SIGINT to the whole process group, and ``kill -TERM -PGID`` SIGTERM; the
+    workers ignore both, so the main process stops them (:meth:`LocalBackend.close`) and prints one line,
+    instead of every worker printing a KeyboardInterrupt traceback. A worker starts with both signals
+    blocked (:class:`_PoolWorker`), so one that lands while it is still starting stays pending; setting
+    SIG_IGN here discards it, and only then are they unblocked. On Linux a worker also gets SIGKILL when
+    the main process dies, so a worker orphaned by a kill of the main process alone cannot go on writing
+    a unit that the resumed build is redoing.
     """
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    for s in _STOP_SIGNALS:
+        signal.signal(s, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _STOP_SIGNALS)
     # Progress bars in a worker (lerobot's merge, datasets) take tqdm's lock, by default a multiprocessing
-    # RLock registered with the resource tracker, which a worker stopped by SIGTERM leaves behind (a
-    # "leaked semaphore" warning at exit). One process's bars need only a thread lock.
+    # RLock registered with the resource tracker, which a killed worker leaves behind (a "leaked
+    # semaphore" warning at exit). One process's bars need only a thread lock.
     from tqdm import tqdm
 
     tqdm.set_lock(threading.RLock())
@@ -45,17 +55,114 @@ def _init_worker(parent_pid: int) -> None:
             os._exit(1)
 
 
+class _PoolWorker(SpawnProcess):
+    """A pool worker that no stop signal can interrupt while it starts, and that is stopped by SIGKILL.
+
+    A spawned worker runs multiprocessing's bootstrap (the interpreter's start-up, then reading and
+    unpickling its start-up data from a pipe) before :func:`_init_worker`, and a SIGINT then (Ctrl-C
+    reaches the whole group) raises KeyboardInterrupt there, with a traceback on the build's stderr.
+    Signal handlers do not survive exec, but the signal mask does: the thread that starts a worker blocks
+    SIGINT and SIGTERM just around the fork and exec, so the new interpreter starts with them blocked
+    until :func:`_init_worker` ignores and unblocks them. Only the starting thread's mask changes, for
+    the milliseconds of the start: a stop signal meant for the main process is delayed (another thread
+    takes it, or it waits until the mask is restored), never lost, as it would be with SIG_IGN set in
+    the main process around the start (dispositions are process-wide, and setting SIG_IGN discards a
+    pending signal).
+
+    This is what multiprocessing's resource tracker does for itself. An earlier attempt that blocked the
+    signals while the whole pool was built hung: the workers inherited SIGTERM blocked, and
+    ``Pool.terminate`` stops workers with SIGTERM, so joining them waited forever. Here a worker is
+    stopped with SIGKILL (:meth:`terminate`), which no mask or disposition can hold off: that also covers
+    a replacement worker started while the main process ignores the stop signals during its cleanup
+    (it would inherit SIG_IGN for SIGTERM). A worker holds nothing that outlives it (see
+    :func:`_init_worker`), so SIGKILL loses nothing that SIGTERM, which runs no Python code either, kept.
+    """
+
+    def start(self) -> None:
+        """Start the worker with SIGINT and SIGTERM blocked in it (they stay as they were here)."""
+        # The tracker's first start unblocks both signals in the calling thread when it is done; started
+        # here beforehand, the call inside super().start() finds it running and leaves the mask alone.
+        resource_tracker.ensure_running()
+        old = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        try:
+            super().start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+    def terminate(self) -> None:
+        """SIGKILL: a starting worker has SIGTERM blocked, and one may have inherited it ignored."""
+        self.kill()
+
+
+class _Pool(multiprocessing.pool.Pool):
+    """A spawn pool whose workers, the first ones and any started to replace one, are :class:`_PoolWorker`."""
+
+    @staticmethod
+    def Process(ctx, *args, **kwds):  # noqa: N802 (multiprocessing's name)
+        """A :class:`_PoolWorker`; ``ctx`` is the spawn context it already uses."""
+        return _PoolWorker(*args, **kwds)
+
+
+@contextmanager
+def _stop_signals_deferred() -> Iterator[None]:
+    """SIGINT and SIGTERM that land in the block are handled when it ends, by the handlers it found.
+
+    Building a pool must not be cut short by a handler that raises (the build's, or Python's
+    KeyboardInterrupt): cut between starting a worker and writing its start-up data to the pipe, the
+    worker dies of EOFError; cut after some workers started, the half-built pool is never terminated
+    (``Pool.__init__`` cleans up on Exception only), so its workers outlive the build and can die of
+    FileNotFoundError once its semaphores are unlinked. Blocking the signals in this thread would not
+    hold the handler off, since another thread of the process (a BLAS thread) can take the signal and
+    Python then runs the handler in the main thread all the same; so the handlers themselves are
+    swapped for one that records the signal, and the first signal recorded is raised again once the
+    handlers are back. Only the main thread can set handlers; elsewhere the block runs as it is.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+
+    def record(signum, frame):
+        caught.append(signum)
+
+    previous = {}
+    try:
+        for s in _STOP_SIGNALS:
+            if signal.getsignal(s) not in (None, signal.SIG_IGN):  # None: set outside Python, left alone
+                previous[s] = signal.signal(s, record)
+        yield
+    finally:
+        try:
+            for s, handler in previous.items():
+                signal.signal(s, handler)
+        finally:  # a restored handler that raised at once: restore the others too
+            for s, handler in previous.items():
+                if signal.getsignal(s) is record:
+                    signal.signal(s, handler)
+        if caught:
+            signal.raise_signal(caught[0])
+
+
 class LocalBackend:
     """A pool of ``workers`` processes, started with ``spawn`` so no OpenGL or thread state is forked."""
 
     def __init__(self, workers: int):
-        """Start the pool (one process runs units inline, without a pool)."""
+        """Start the pool (one process runs units inline, without a pool).
+
+        A stop signal that lands while the pool starts is handled once it stands, and the pool is
+        then terminated before the handler's exception goes on (see :func:`_stop_signals_deferred`).
+        """
         self.workers = workers
-        self._pool = (
-            multiprocessing.get_context("spawn").Pool(workers, _init_worker, (os.getpid(),))
-            if workers > 1
-            else None
-        )
+        self._pool = None
+        if workers > 1:
+            try:
+                with _stop_signals_deferred():
+                    self._pool = _Pool(
+                        workers, _init_worker, (os.getpid(),), context=multiprocessing.get_context("spawn")
+                    )
+            except BaseException:
+                self.close(abort=True)
+                raise
 
     def map(self, fn: Callable, arg_tuples: Sequence[tuple]) -> Iterator:
         """Run ``fn(*args)`` for each tuple; yield results in input order as they complete."""
@@ -66,15 +173,22 @@ class LocalBackend:
     def close(self, abort: bool = False) -> None:
         """Let the workers exit once their units are done, or kill them at once if ``abort``.
 
-        ``abort`` is for a build that is failing or was interrupted: the workers get SIGTERM, and hold
-        nothing that outlives them (see :func:`_init_worker`).
+        ``abort`` is for a build that is failing or was interrupted: the workers get SIGKILL, and hold
+        nothing that outlives them (see :class:`_PoolWorker`). If a signal's exception cuts the wait for
+        the workers short, they are killed and waited for before it goes on.
         """
-        if self._pool is not None:
+        if self._pool is None:
+            return
+        try:
             if abort:
                 self._pool.terminate()
             else:
                 self._pool.close()
             self._pool.join()
+        except BaseException:
+            self._pool.terminate()
+            self._pool.join()
+            raise
 
 
 class RayBackend:
@@ -137,11 +251,19 @@ def make_backend(kind: str, workers: int, address: str = ""):
 
 @contextmanager
 def running(kind: str, workers: int, address: str = "") -> Iterator:
-    """``make_backend(...)`` for a ``with`` block: closed at its end, aborted if it raises."""
-    backend = make_backend(kind, workers, address)
+    """``make_backend(...)`` for a ``with`` block: closed at its end, aborted if it raises.
+
+    A local backend is made with the stop signals deferred until ``backend`` is set, so a signal that
+    lands just as the pool stands is handled here, where the pool is aborted, not before the assignment,
+    which would leave the pool running.
+    """
+    backend = None
     try:
+        with _stop_signals_deferred() if kind == "local" else contextlib.nullcontext():
+            backend = make_backend(kind, workers, address)
         yield backend
     except BaseException:
-        backend.close(abort=True)
+        if backend is not None:
+            backend.close(abort=True)
         raise
     backend.close()

@@ -100,7 +100,9 @@ class _Stop(BaseException):
 def _stop_on_signals():
     """SIGINT and SIGTERM raise :class:`_Stop` in the block; a second signal during the cleanup is ignored.
 
-    Only the main thread can set handlers; elsewhere the block runs with the process's own.
+    While a local worker pool starts, :mod:`builder.backends` holds the handler off until the pool
+    stands, then aborts the pool; its workers ignore both signals from their first instruction. Only
+    the main thread can set handlers; elsewhere the block runs with the process's own.
     """
     if threading.current_thread() is not threading.main_thread():
         yield

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import resource
 import signal
 import subprocess
@@ -92,6 +93,23 @@ def _live_group_members(pgid: int) -> list[int]:
 def _lines(stderr: str) -> list[str]:
     """Lines of stderr without tqdm's redrawn bars (each redraw ends in a carriage return)."""
     return [part for line in stderr.splitlines() for part in line.split("\r")[-1:] if part.strip()]
+
+
+# A progress bar's line and nothing else on it: "simulate transfer:   0%|   | 0/4 [00:00<?, ?ep/s]".
+_BAR = re.compile(r"(simulate|write) \w+: +\d+%\|[^|]*\| *\d+/\d+ \[[^\]]*\] *")
+
+
+def _assert_one_line_and_no_process_left(proc: subprocess.Popen, stderr: str, start: str) -> None:
+    """stderr holds the one interrupt line (starting with ``start``) and progress bars, nothing else from
+    any process of the build (no traceback, no leaked semaphore); no process of its group is left."""
+    messages = [line for line in _lines(stderr) if not _BAR.fullmatch(line)]
+    assert len(messages) == 1, stderr[-3000:]
+    assert messages[0].startswith(start) and messages[0].endswith("; run the same command to resume"), stderr
+    assert "Traceback" not in stderr and "leaked" not in stderr and "Error" not in stderr, stderr[-3000:]
+    deadline = time.time() + 15
+    while _live_group_members(proc.pid) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not _live_group_members(proc.pid)
 
 
 def _snapshot(root: Path) -> dict:
@@ -217,16 +235,8 @@ def test_interrupt_stops_workers_with_one_line_and_resumes(reference, tmp_path, 
         os.kill(proc.pid, getattr(signal, sig))
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == code, stderr[-2000:]
-    lines = _lines(stderr)
-    assert lines[-1].startswith("silentfail build: interrupted after ") and lines[-1].endswith(
-        "; run the same command to resume"
-    ), stderr[-2000:]
-    assert "of 4 episodes" in lines[-1]
-    assert "Traceback" not in stderr and "leaked" not in stderr and "Error" not in stderr, stderr[-3000:]
-    deadline = time.time() + 15
-    while _live_group_members(proc.pid) and time.time() < deadline:
-        time.sleep(0.1)
-    assert not _live_group_members(proc.pid)
+    _assert_one_line_and_no_process_left(proc, stderr, "silentfail build: interrupted after ")
+    assert "of 4 episodes" in _lines(stderr)[-1]
     assert (root / ".work" / "attempts.jsonl").stat().st_size > 0
     resumed = _run(root)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
@@ -234,23 +244,22 @@ def test_interrupt_stops_workers_with_one_line_and_resumes(reference, tmp_path, 
     _assert_no_leftovers(root)
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="known race (open in issue 15): Ctrl-C while the spawn pool is still starting can leave a worker "
-    "that dies in its start-up with a traceback (EOFError or FileNotFoundError) after the one line",
-)
-def test_interrupt_before_the_first_attempt_leaves_the_path_as_it_was(tmp_path):
-    """Ctrl-C before any attempt is logged: a root the command created is removed again, and an empty root
-    that existed before stays, empty."""
+@pytest.mark.parametrize(("sig", "code"), [("SIGINT", 130), ("SIGTERM", 143)])
+def test_interrupt_before_the_first_attempt_leaves_the_path_as_it_was(tmp_path, sig, code):
+    """Ctrl-C (or SIGTERM) to the process group before any attempt is logged, while the worker pool
+    starts: exit 130/143, the one line and nothing else on stderr (no worker's start-up traceback), no
+    process left; a root the command created is removed again, and an empty root that existed before
+    stays, empty."""
     for root, existed in ((tmp_path / "new" / "ds", False), (tmp_path / "empty", True)):
         if existed:
             root.mkdir()
         proc = _start(root)
         _wait_for((root / LOCK_FILE).exists, proc, "the build took its lock")
-        os.killpg(proc.pid, signal.SIGINT)
+        os.killpg(proc.pid, getattr(signal, sig))
         _, stderr = proc.communicate(timeout=120)
-        assert proc.returncode == 130, stderr[-2000:]
-        assert _lines(stderr)[-1].startswith("silentfail build: interrupted after 0 of 4 episodes (simulated")
+        assert proc.returncode == code, stderr[-2000:]
+        start = "silentfail build: interrupted after 0 of 4 episodes (simulated"
+        _assert_one_line_and_no_process_left(proc, stderr, start)
         assert root.exists() == existed and not (existed and any(root.iterdir()))
         assert not (tmp_path / "new").exists()
 

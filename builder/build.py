@@ -246,6 +246,7 @@ def _shard_path(work: Path, shard: int) -> Path:
 
 def _shard_unit(cfg_dict: dict, shard: int, attempts: list[int], work: str) -> dict:
     """Render and write kept attempts ``attempts`` as the LeRobot dataset ``shards/shard_NNNN``."""
+    from .dataset.video import encoder_cpu_seconds
     from .dataset.writer import add_episode, create_dataset
     from .sim.render import top_camera
     from .sim.tasks import get_task
@@ -258,8 +259,13 @@ def _shard_unit(cfg_dict: dict, shard: int, attempts: list[int], work: str) -> d
     shutil.rmtree(tmp, ignore_errors=True)
     task = get_task(cfg.task)
     model = worker_simulator(cfg.task).joint_model
-    timings = {"render_s": 0.0, "write_s": 0.0}
+    # Wall seconds of drawing and of the rest of the writing, and this unit's CPU seconds by stage:
+    # the encoder threads' own, this thread's outside drawing (lerobot's writer), and the remainder
+    # of the process's (drawing, with Mesa's rasterizer threads).
+    # Counted from after the dataset is created, so a worker's one-off import of lerobot is not a stage.
+    timings = {"render_s": 0.0, "write_s": 0.0, "draw_thread_cpu_s": 0.0}
     dataset = create_dataset(tmp, f"{cfg.repo_id}_shard{shard}", cfg.image_size, cfg.vcodec)
+    cpu0, thread0, encode0 = time.process_time(), time.thread_time(), encoder_cpu_seconds()
     with top_camera(model, *cfg.image_size) as draw:
 
         def frames(qpos):
@@ -267,9 +273,10 @@ def _shard_unit(cfg_dict: dict, shard: int, attempts: list[int], work: str) -> d
             # frame t while frame t + 1 is drawn, and a worker holds one frame, not a whole episode
             # (400 frames are 369 MB at 480x640). The time spent drawing is counted as render.
             for q in qpos:
-                t = time.perf_counter()
+                t, c = time.perf_counter(), time.thread_time()
                 frame = draw(q)
                 timings["render_s"] += time.perf_counter() - t
+                timings["draw_thread_cpu_s"] += time.thread_time() - c
                 yield frame
 
         for index in attempts:
@@ -287,6 +294,13 @@ def _shard_unit(cfg_dict: dict, shard: int, attempts: list[int], work: str) -> d
     if shard == 0:
         _fault("rename")
     os.replace(tmp, final)
+    encode = encoder_cpu_seconds() - encode0
+    writer = time.thread_time() - thread0 - timings.pop("draw_thread_cpu_s")
+    timings.update(
+        encode_cpu_s=encode,
+        writer_cpu_s=writer,
+        draw_cpu_s=time.process_time() - cpu0 - encode - writer,
+    )
     return timings
 
 
@@ -437,19 +451,23 @@ def _claim_root(cfg: BuildConfig) -> None:
     (meta / Path(BUILD_CONFIG_FILE).name).write_text(json.dumps(payload, indent=2, sort_keys=True))
 
 
-def _merge_unit(cfg_dict: dict, work: str, n_shards: int, rows: list[dict], kept: list[int]) -> None:
+def _merge_unit(cfg_dict: dict, work: str, n_shards: int, rows: list[dict], kept: list[int]) -> float:
     """Merge the shards into ``.work/merged`` with the split and the attempts table (idempotent).
 
     It runs on the backend, in a worker that has already loaded lerobot for its shards, so the
     main process never loads lerobot (about 5 CPU s and 0.7 GB) and the merge needs no pool of its own.
+
+    Returns:
+        The CPU seconds it took (0 where an earlier run had merged).
     """
     import pandas as pd
 
     from .dataset.writer import merge_shards, split_ranges, write_splits
 
+    cpu0 = time.process_time()
     cfg, work = BuildConfig.from_dict(cfg_dict), Path(work)
     if (work / _MERGED_MARKER).exists():
-        return
+        return 0.0
     merged = work / "merged"
     shutil.rmtree(merged, ignore_errors=True)
     shards = [_shard_path(work, j) for j in range(n_shards)]
@@ -462,6 +480,7 @@ def _merge_unit(cfg_dict: dict, work: str, n_shards: int, rows: list[dict], kept
     table.insert(2, "episode_index", table["attempt_index"].map(episode_of).fillna(-1).astype(int))
     table.to_parquet(merged / ATTEMPTS_FILE, index=False)
     (work / _MERGED_MARKER).write_text("ok")
+    return time.process_time() - cpu0
 
 
 def _publish(root: Path, work: Path) -> None:
@@ -582,7 +601,7 @@ def _build_locked(cfg: BuildConfig, root: Path, work: Path, progress: bool, stat
         kept = [r["attempt_index"] for r in rows if r["robot_flag"]]
         blocks = [kept[i : i + SHARD_EPISODES] for i in range(0, len(kept), SHARD_EPISODES)]
         (work / "shards").mkdir(exist_ok=True)
-        timings = {"render_s": 0.0, "write_s": 0.0}
+        timings = dict.fromkeys(("render_s", "write_s", "encode_cpu_s", "writer_cpu_s", "draw_cpu_s"), 0.0)
         # Shards finished before an interruption are not resubmitted; the bar starts at their episodes,
         # so its rate and ETA count only the work done now.
         todo = [j for j in range(len(blocks)) if not _shard_path(work, j).exists()]
@@ -597,7 +616,7 @@ def _build_locked(cfg: BuildConfig, root: Path, work: Path, progress: bool, stat
                 state.written += len(blocks[j])
         t2 = time.perf_counter()
         state.phase = "merge"
-        list(backend.map(_merge_unit, [(cfg.to_dict(), str(work), len(blocks), rows, kept)]))
+        (merge_cpu,) = backend.map(_merge_unit, [(cfg.to_dict(), str(work), len(blocks), rows, kept)])
     _publish(root, work)
     t3 = time.perf_counter()
     summary = summarize(rows, cfg.task)
@@ -614,6 +633,14 @@ def _build_locked(cfg: BuildConfig, root: Path, work: Path, progress: bool, stat
             "physics_kept_only": kept_physics / len(kept),
             "render": timings["render_s"] / len(kept),
             "encode_and_write": timings["write_s"] / len(kept),
+        },
+        # CPU seconds of each stage over the build (shards written before a resume are not counted).
+        stage_cpu_s={
+            "physics": sum(r["physics_s"] for r in rows),
+            "draw": timings["draw_cpu_s"],
+            "encode": timings["encode_cpu_s"],
+            "lerobot_writer": timings["writer_cpu_s"],
+            "merge": merge_cpu,
         },
     )
     return summary

@@ -25,6 +25,7 @@ import queue
 import shutil
 import tempfile
 import threading
+import time
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -64,6 +65,21 @@ def encode_frame(container, stream, frame: np.ndarray, index: int) -> None:
     video_frame = av.VideoFrame.from_ndarray(frame, format="rgb24")
     video_frame.pts = index
     container.mux(stream.encode(video_frame))
+
+
+_cpu_lock = threading.Lock()
+_cpu_s = 0.0  # CPU seconds of every encoder thread of this process so far
+
+
+def encoder_cpu_seconds() -> float:
+    """CPU seconds the encoder threads of this process have used so far (the build's stage timings)."""
+    return _cpu_s
+
+
+def _add_cpu(seconds: float) -> None:
+    global _cpu_s
+    with _cpu_lock:
+        _cpu_s += seconds
 
 
 @dataclass
@@ -163,6 +179,7 @@ class EpisodeVideoEncoder:
     def _encode(self, camera: _Camera) -> None:
         histograms = np.zeros((3, 256), dtype=np.int64)
         container = stream = None
+        start = time.thread_time()
         try:
             while not camera.cancelled.is_set():
                 try:
@@ -192,3 +209,4 @@ class EpisodeVideoEncoder:
         finally:
             if container is not None:
                 container.close()
+            _add_cpu(time.thread_time() - start)

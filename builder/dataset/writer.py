@@ -160,7 +160,16 @@ def add_episode(dataset, record, frames: Iterable[np.ndarray], task: str, flag: 
 
 
 def merge_shards(shard_roots: list[Path], out_root: Path, repo_id: str) -> None:
-    """Merge shard datasets, in order, into one dataset at ``out_root`` with lerobot's aggregator."""
+    """Merge shard datasets, in order, into one dataset at ``out_root`` with lerobot's aggregator.
+
+    Each shard's video and data file is copied as a file of its own (one per ``SHARD_EPISODES``
+    episodes, about 10 MB of 480x640 video) rather than packed into files of up to 200 MB: lerobot
+    packs by re-muxing the growing destination file with each new shard (and re-writing the growing
+    parquet file), so packing costs grow with the square of the shard count. Merging 20 shards took
+    31.0 s packed and 6.9 s copied on the 2-core dev machine, and the packed merge of a 500-episode
+    build (50 shards) took 91 s. The episodes, frames and metadata are the same either way; only the
+    file layout differs.
+    """
     from lerobot.datasets.aggregate import aggregate_datasets
 
     aggregate_datasets(
@@ -168,10 +177,12 @@ def merge_shards(shard_roots: list[Path], out_root: Path, repo_id: str) -> None:
         aggr_repo_id=repo_id,
         roots=list(shard_roots),
         aggr_root=out_root,
+        concatenate_videos=False,
+        concatenate_data=False,
     )
-    # lerobot concatenates videos in a NamedTemporaryFile (mode 0600) and moves it into place, so
-    # the merged videos would be readable by their owner only; give them the mode any file written
-    # here gets, as the parquet files have, so a shared filesystem or another user can read them.
+    # Where lerobot concatenates videos, it does so in a NamedTemporaryFile (mode 0600) and moves it
+    # into place, so the merged videos would be readable by their owner only; give every file the mode
+    # any file written here gets, so a shared filesystem or another user can read them.
     mode = 0o666 & ~_umask()
     for path in out_root.rglob("*"):
         if path.is_file() and path.stat().st_mode & 0o777 != mode:

@@ -206,6 +206,8 @@ def encode_frames(frames: list[np.ndarray], encoder, path: Path) -> None:
 
 
 FLOOR_PARTS = ("physics", "render", "encode")
+# The build's stages, as its summary reports their CPU seconds (``stage_cpu_s``).
+STAGES = ("physics", "draw", "encode", "lerobot_writer", "merge")
 # Episodes drawn and encoded for the floor: software rendering times vary by about 10 % from one run
 # to the next here, so the floor takes the median of a few episodes rather than one.
 FLOOR_DRAWN_EPISODES = 3
@@ -352,22 +354,54 @@ def _cores(workers: int) -> int:
     return min(workers or available, available)
 
 
-def summarize(builds: list[dict], floor: dict, reference: list[dict], cores: int) -> dict:
-    """Per-kept-episode figures and the two ratios, from the largest build (the most amortized)."""
-    ours = builds[-1]
-    n = ours["episodes"]
-    ours_wall = sum(ours["wall_s"].values()) / n
-    ours_cpu = ours["tree_cpu_s"] / n
-    floor_wall = sum(floor[k][0] for k in FLOOR_PARTS)
+def build_ratios(build: dict, floor: dict, cores: int) -> dict:
+    """ours / floor of one build, per wall second and per CPU second of a kept episode."""
+    n = build["episodes"]
+    ours_wall, ours_cpu = sum(build["wall_s"].values()) / n, build["tree_cpu_s"] / n
+    floor_wall = sum(floor[k][0] for k in FLOOR_PARTS) / cores
     floor_cpu = sum(floor[k][1] for k in FLOOR_PARTS)
-    out = {
+    return {
+        "episodes": n,
         "ours_wall_s_per_episode": ours_wall,
         "ours_cpu_s_per_episode": ours_cpu,
-        "floor_wall_s_per_episode": floor_wall / cores,
+        "floor_wall_s_per_episode": floor_wall,
         "floor_cpu_s_per_episode": floor_cpu,
-        "ours_over_floor_wall": ours_wall / (floor_wall / cores),
+        "ours_over_floor_wall": ours_wall / floor_wall,
         "ours_over_floor_cpu": ours_cpu / floor_cpu,
     }
+
+
+def stage_shares(build: dict, floor: dict) -> list[dict]:
+    """CPU seconds per kept episode of each stage of a build, beside the floor's, with their shares.
+
+    The build reports its stages' CPU (``stage_cpu_s``: physics of every attempt, drawing, the
+    encoder threads, the rest of lerobot's writer, the merge); what the process tree used besides
+    them (worker start-up and imports, the main process, the pool) is "other".
+    """
+    n, stages = build["episodes"], build.get("stage_cpu_s", {})
+    ours = {k: stages[k] / n for k in STAGES if k in stages}
+    ours["other"] = build["tree_cpu_s"] / n - sum(ours.values())
+    floor_cpu = {"physics": floor["physics"][1], "draw": floor["render"][1], "encode": floor["encode"][1]}
+    total_ours, total_floor = build["tree_cpu_s"] / n, sum(floor_cpu.values())
+    return [
+        {
+            "stage": k,
+            "ours_cpu_s": ours.get(k),
+            "ours_share": ours[k] / total_ours if k in ours else None,
+            "floor_cpu_s": floor_cpu.get(k),
+            "floor_share": floor_cpu[k] / total_floor if k in floor_cpu else None,
+        }
+        for k in (*STAGES, "other")
+    ]
+
+
+def summarize(builds: list[dict], floor: dict, reference: list[dict], cores: int) -> dict:
+    """The ratios of every build, those of the largest (the most amortized) at the top level."""
+    by_size = [build_ratios(b, floor, cores) for b in builds]
+    out = {k: v for k, v in by_size[-1].items() if k != "episodes"}
+    out["by_size"] = by_size
+    out["stages"] = {b["episodes"]: stage_shares(b, floor) for b in builds}
+    ours_wall, ours_cpu = out["ours_wall_s_per_episode"], out["ours_cpu_s_per_episode"]
     if reference:
         ref_wall = float(np.mean([r["wall_s"] for r in reference]))
         ref_cpu = float(np.mean([r["cpu_s"] for r in reference]))
@@ -439,20 +473,34 @@ def print_report(
             )
     print("\n| ratio | wall | CPU | goal |")
     print("|---|---|---|---|")
-    print(
-        f"| ours / floor | {ratios['ours_over_floor_wall']:.2f} | {ratios['ours_over_floor_cpu']:.2f} "
-        f"| <= {GOAL_OURS_OVER_FLOOR} |"
-    )
+    for r in ratios["by_size"]:
+        print(
+            f"| ours / floor, build of {r['episodes']} | {r['ours_over_floor_wall']:.2f} "
+            f"| {r['ours_over_floor_cpu']:.2f} | <= {GOAL_OURS_OVER_FLOOR} |"
+        )
     if reference:
         print(
             f"| reference / ours | {ratios['reference_over_ours_wall']:.1f} "
             f"| {ratios['reference_over_ours_cpu']:.1f} | >= {GOAL_REFERENCE_OVER_OURS:.0f} |"
         )
     print(
-        f"\nRatios use the build of {builds[-1]['episodes']} kept episodes. Wall: ours is the build's wall "
-        f"time per kept episode on {cores} cores, the floor its serial time over {cores}, the reference "
-        "one process as ACT runs it. CPU: CPU seconds per episode of each, all processes and threads."
+        f"\nreference / ours uses the build of {builds[-1]['episodes']} kept episodes. Wall: ours is the "
+        f"build's wall time per kept episode on {cores} cores, the floor its serial time over {cores}, "
+        "the reference one process as ACT runs it. CPU: CPU seconds per episode of each, all processes "
+        "and threads."
     )
+    for n, rows in ratios["stages"].items():
+        print(f"\nWhere the CPU goes, build of {n} kept episodes (CPU s per kept episode, share of total):\n")
+        print("| stage | ours | ours share | floor | floor share |")
+        print("|---|---|---|---|---|")
+        for row in rows:
+            cells = [
+                "-"
+                if row[k] is None
+                else (f"{100 * row[k]:.1f} %" if k.endswith("share") else f"{row[k]:.2f}")
+                for k in ("ours_cpu_s", "ours_share", "floor_cpu_s", "floor_share")
+            ]
+            print(f"| {row['stage']} | " + " | ".join(cells) + " |")
     if len(builds) > 1:
         growth = builds[-1]["peak_tree_rss_mb"] / builds[0]["peak_tree_rss_mb"]
         print(
@@ -473,6 +521,11 @@ def make_parser() -> argparse.ArgumentParser:
     parser.add_argument("--task", default="transfer", choices=("transfer", "insertion"))
     parser.add_argument(
         "--sizes", default=None, help="kept episodes of each build, comma-separated (default 10,100)"
+    )
+    parser.add_argument(
+        "--at-scale",
+        action="store_true",
+        help="also build 500 kept episodes (sizes 10,100,500; about 40 more minutes on 2 cores)",
     )
     parser.add_argument("--image-size", default=None, help="HxW of the frames (default 480x640)")
     parser.add_argument("--workers", type=int, default=None, help="build workers (default: one per CPU)")
@@ -503,6 +556,8 @@ def main(argv: list[str] | None = None) -> int:
     # imports lerobot) would dominate builds this small.
     quick = {"sizes": "1,2", "image_size": "96x128", "ref_steps": 20, "floor_episodes": 1, "workers": 1}
     full = {"sizes": "10,100", "image_size": "480x640", "ref_steps": 400, "floor_episodes": 4, "workers": 0}
+    if args.at_scale:
+        full["sizes"] = "10,100,500"
     for key, value in (quick if args.quick else full).items():
         if getattr(args, key) is None:
             setattr(args, key, value)

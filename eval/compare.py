@@ -86,12 +86,7 @@ def paired_bootstrap_ci(
     counts = _counts if _counts is not None else metrics.resample_counts(y.size, n_resamples, random_state)
     both = (counts @ y > 0) & (counts @ (1 - y) > 0)  # resamples that hold both classes
     diffs = metrics.on_resamples(metric, y, a, counts) - metrics.on_resamples(metric, y, b, counts)
-    diffs = diffs[both & np.isfinite(diffs)]
-    if diffs.size == 0:
-        return point, math.nan, math.nan
-    tail = (1 - confidence) / 2 * 100
-    low, high = np.percentile(diffs, [tail, 100 - tail])
-    return point, float(min(low, point)), float(max(high, point))
+    return (point, *metrics.percentile_interval(diffs[both], point, confidence))
 
 
 def separated(low: float, high: float) -> bool:
@@ -292,7 +287,7 @@ def seed_study_sizes(name: str, y_test: np.ndarray, per_task: Sequence[dict], no
     fs = np.asarray(y_test) == 1
     if not fs.any():
         return []
-    hits = {d: (s[fs] > metrics.THRESHOLD).astype(float) for d, s in scores.items()}
+    hits = {d: metrics.decide(s[fs]).astype(float) for d, s in scores.items()}
     singles = {d: hits[d].mean() for d in SINGLE_MODALITY if d in hits}
     best = max(singles, key=singles.get) if singles else None
     rows = []

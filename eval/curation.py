@@ -28,7 +28,7 @@ import math
 
 import numpy as np
 
-from .metrics import CONFIDENCE, N_RESAMPLES, THRESHOLD, decide
+from .metrics import CONFIDENCE, N_RESAMPLES, THRESHOLD, decide, percentile_interval
 
 DEFAULT_FOLDS = 5
 DEFAULT_INNER_FOLDS = 4
@@ -288,7 +288,6 @@ def operating_points(
     idx = np.random.default_rng(random_state).integers(0, n, size=(n_resamples, n))
     boot_rank, boot_y = rank[idx], y[idx]
     boot_sorted = np.sort(boot_rank, axis=1)
-    tail = 50 * (1 - confidence)
     cuts = [{"drop_fraction": f} for f in drop_fractions] + [{"threshold": threshold}]
     rows = []
     for cut in cuts:
@@ -302,9 +301,8 @@ def operating_points(
         row = {**cut, **{k: int(point[k][0]) for k in ("n_dropped", "false_removed", "true_lost")}}
         for key in INTERVAL_KEYS:
             p = float(point[key][0])
-            values = boot[key][np.isfinite(boot[key])]
-            low, high = np.percentile(values, [tail, 100 - tail]) if values.size else (math.nan, math.nan)
-            row[key] = {"point": p, "ci_low": float(min(low, p)), "ci_high": float(max(high, p))}
+            low, high = percentile_interval(boot[key], p, confidence)
+            row[key] = {"point": p, "ci_low": low, "ci_high": high}
         rows.append(row)
     return rows
 

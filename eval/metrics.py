@@ -21,6 +21,7 @@ all resamples in one vectorized call.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -430,12 +431,26 @@ def bootstrap_ci(
     # intervals of 2000 resamples each; scipy.stats.bootstrap, same draws, took 40 ms an interval).
     counts = _counts if _counts is not None else resample_counts(y.size, n_resamples, random_state)
     theta = on_resamples(metric, y.astype(int), s, counts, **metric_kwargs)
+    return (point, *percentile_interval(theta, point, confidence))
+
+
+def percentile_interval(values, point: float, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """The percentile bootstrap interval of ``values``, widened where needed to contain ``point``.
+
+    Resamples on which the statistic is undefined (NaN: one class only) are left out. Where a skewed
+    bootstrap distribution puts the point estimate outside the percentile interval, the interval is
+    widened to include it, so an interval always contains its estimate.
+
+    Returns:
+        ``(low, high)``; NaN when no value is finite.
+    """
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    if values.size == 0:
+        return math.nan, math.nan
     tail = (1 - confidence) / 2
-    low, high = np.quantile(theta, [tail, 1 - tail])
-    if not (np.isfinite(low) and np.isfinite(high)):
-        # Resamples on which the metric is undefined (one class only) are left out.
-        low, high = np.nanquantile(theta, [tail, 1 - tail])
-    return point, float(min(low, point)), float(max(high, point))
+    low, high = np.quantile(values, [tail, 1 - tail])
+    return float(min(low, point)), float(max(high, point))
 
 
 def cohens_d(a, b) -> float:

@@ -369,24 +369,21 @@ def _check_meta_files(root: Path, info: dict, out: list[Problem]) -> None:
 
 
 def _read_builder_files(root: Path, out: list[Problem]):
-    record = attempts = None
+    return (
+        _read_or_report(schema.read_build_record, root, schema.BUILD_RECORD_FILE, out),
+        _read_or_report(schema.read_attempts, root, schema.ATTEMPTS_FILE, out),
+    )
+
+
+def _read_or_report(reader, root: Path, name: str, out: list[Problem]):
+    """``reader(root)``, or None with the problem recorded against ``root / name``."""
     try:
-        record = schema.read_build_record(root)
+        return reader(root)
     except FileNotFoundError as err:
-        path = root / schema.BUILD_RECORD_FILE
-        out.append(Problem(path, _first_line(err), kind="missing"))
+        out.append(Problem(root / name, _first_line(err), kind="missing"))
     except ValueError as err:
-        path = root / schema.BUILD_RECORD_FILE
-        out.append(Problem(path, _first_line(err)))
-    try:
-        attempts = schema.read_attempts(root)
-    except FileNotFoundError as err:
-        path = root / schema.ATTEMPTS_FILE
-        out.append(Problem(path, _first_line(err), kind="missing"))
-    except ValueError as err:
-        path = root / schema.ATTEMPTS_FILE
-        out.append(Problem(path, _first_line(err)))
-    return record, attempts
+        out.append(Problem(root / name, _first_line(err)))
+    return None
 
 
 def _cheap(root: Path, stop_early: bool) -> tuple[list[Problem], _Layout | None]:

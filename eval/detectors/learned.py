@@ -29,7 +29,7 @@ from sklearn.base import BaseEstimator, ClassifierMixin
 # Absolute imports: ``--detector eval/detectors/learned.py:CLASS`` loads this file by its path, outside
 # the package, where relative imports fail.
 from eval.data.load import Episode
-from eval.metrics import THRESHOLD
+from eval.metrics import decide
 
 # torch's generator and thread count are process-wide: fits run from a thread pool (the curation's
 # cross-fitting) would interleave their draws, so every fit and scoring holds this lock.
@@ -200,11 +200,11 @@ class _TorchDetector(ClassifierMixin, BaseEstimator):
         return np.stack([1 - p, p], axis=1)
 
     def predict(self, episodes) -> np.ndarray:
-        """Predicted labels: the second class where its probability is above ``THRESHOLD``."""
+        """Predicted labels: the second class where :func:`eval.metrics.decide` says so."""
         proba = self.predict_proba(episodes)
         if proba.shape[1] == 1:
             return np.repeat(self.classes_, proba.shape[0])
-        return self.classes_[(proba[:, 1] > THRESHOLD).astype(int)]
+        return self.classes_[decide(proba[:, 1]).astype(int)]
 
 
 class FrameCNNDetector(_TorchDetector):

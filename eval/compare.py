@@ -193,14 +193,6 @@ def episodes_to_separate(per_episode_sd: float, difference: float, z: float = 1.
     return (z * per_episode_sd / abs(difference)) ** 2
 
 
-def _submit_seed(pool, cls: type, seed: int, inputs, data):
-    from .fitting import factory, take
-
-    return pool.submit(
-        factory(cls, seed), take(inputs, data.train), data.y[data.train], take(inputs, data.test)
-    )
-
-
 def model_seed_spread(
     name: str, data, fitted: Sequence[tuple], per_task: Sequence[dict], noise: str, seed: int, pool=None
 ) -> list[dict]:
@@ -222,7 +214,7 @@ def model_seed_spread(
         A detector whose fit draws on no seed (:func:`eval.detectors.uses_seed`) gets its one value.
     """
     from .detectors import uses_seed
-    from .fitting import Inline
+    from .fitting import Inline, factory, submit_split
 
     pool = pool or Inline()
     y_test = data.y[data.test]
@@ -232,7 +224,7 @@ def model_seed_spread(
     # A seed the fit never draws on would refit the same model, so only the others are refit.
     used = {cls: uses_seed(cls(), len(data.train)) for cls, *_ in fitted}
     refits = {
-        (cls, s): _submit_seed(pool, cls, s, inputs, data)
+        (cls, s): submit_split(pool, factory(cls, s), inputs, data)
         for cls, _, inputs, _ in fitted
         if used[cls]
         for s in range(seed + 1, seed + N_MODEL_SEEDS)

@@ -38,7 +38,7 @@ from .detectors import (
     load_detector,
 )
 from .features import feature_blocks, feature_names, joint_rms, stack_channel, window_features
-from .fitting import FitPool, factory, make_detector, shared_pool, take
+from .fitting import FitPool, factory, make_detector, shared_pool, submit_split
 from .noise import NoiseLevel, apply_level, parse_level
 from .outcomes import example_episodes, outcome_summary
 
@@ -67,26 +67,6 @@ def _inputs(detector, episodes: list, blocks: dict):
     if builtin and detector.blocks and set(detector.blocks) <= set(blocks):
         return np.hstack([blocks[b] for b in detector.blocks])
     return episodes
-
-
-def submit_split(pool, cls: type, inputs, data: TaskData, cfg: EvalConfig, y: np.ndarray | None = None):
-    """Schedule one detector's fit on the train split and its scoring of the test split.
-
-    Args:
-        pool: A :class:`eval.fitting.FitPool` (or :class:`eval.fitting.Inline`).
-        cls: The detector class (instantiated with ``cfg.seed``).
-        inputs: All episodes of ``data``, or their (n, n_features) feature matrix.
-        data: The dataset (split and labels).
-        cfg: The run.
-        y: (n,) labels to fit on in place of ``data.y``.
-
-    Returns:
-        A future of ``(score, seconds)``: (n_test,) false-success scores and the fit-and-score time.
-    """
-    y = data.y if y is None else y
-    return pool.submit(
-        factory(cls, cfg.seed), take(inputs, data.train), y[data.train], take(inputs, data.test)
-    )
 
 
 def diagnostics(episodes: list, y: np.ndarray, blocks: dict) -> dict:
@@ -198,7 +178,7 @@ def submit_tolerance(pool, data: TaskData, first: list[tuple], cfg: EvalConfig) 
         y = (~episode_labels(data.attempts, data.criteria, ep_ids, scale)).astype(int)
         same = np.array_equal(y, data.y)
         fits = [
-            (det, None if same else submit_split(pool, cls, inputs, data, cfg, y))
+            (det, None if same else submit_split(pool, factory(cls, cfg.seed), inputs, data, y))
             for cls, det, inputs in first
         ]
         jobs.append((scale, y, fits))
@@ -353,7 +333,7 @@ def _evaluate_dataset(
                 else (cls, level.name)
             )
             if key not in done:
-                done[key] = submit_split(pool, cls, inputs, data, cfg)
+                done[key] = submit_split(pool, factory(cls, cfg.seed), inputs, data)
             pending.append((level, cls, detector_name(detector), inputs, done[key]))
         if level is levels[0]:
             first = [(cls, det, inputs) for _, cls, det, inputs, _ in pending]

@@ -72,6 +72,24 @@ def fit_and_score(make: Callable, fit_x, fit_y: np.ndarray, score_x, score_fn=fa
     return scores, time.perf_counter() - start
 
 
+def submit_split(pool, make: Callable, inputs, data, y: np.ndarray | None = None) -> Future:
+    """Schedule a fit on ``data``'s train split and the scoring of its test split.
+
+    Args:
+        pool: A :class:`FitPool` (or :class:`Inline`).
+        make: ``() -> unfitted detector`` (:func:`factory`).
+        inputs: All episodes of ``data``, or their (n, n_features) feature matrix.
+        data: Anything with ``train``, ``test`` (index arrays) and ``y`` (labels), as
+            ``eval.data.load.TaskData``.
+        y: (n,) labels to fit on in place of ``data.y``.
+
+    Returns:
+        A future of ``(score, seconds)``: (n_test,) false-success scores and the fit-and-score time.
+    """
+    y = data.y if y is None else y
+    return pool.submit(make, take(inputs, data.train), y[data.train], take(inputs, data.test))
+
+
 def _portable(*objects) -> bool:
     """Whether a worker process can rebuild these objects (by reference to an importable module)."""
     try:

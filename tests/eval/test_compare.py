@@ -8,7 +8,7 @@ import pytest
 from eval import compare, metrics
 from eval.detectors import SEEDLESS_UP_TO, ProprioDetector, uses_seed
 from eval.detectors.learned import TemporalConvDetector
-from eval.fitting import factory, fit_and_score, take
+from eval.fitting import Inline, factory, submit_split
 
 
 def _labels(n=120, rate=0.4, seed=0):
@@ -107,9 +107,7 @@ def test_seed_study_sizes_from_paired_hits():
 
 
 def _fit_score(cls, seed, inputs, data):
-    return fit_and_score(
-        factory(cls, seed), take(inputs, data.train), data.y[data.train], take(inputs, data.test)
-    )[0]
+    return submit_split(Inline(), factory(cls, seed), inputs, data).result()[0]
 
 
 def _split_data(n=80, seed=0):

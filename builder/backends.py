@@ -15,6 +15,7 @@ import signal
 import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import Future
 from contextlib import contextmanager
 from multiprocessing import resource_tracker
 from multiprocessing.context import SpawnProcess
@@ -170,6 +171,24 @@ class LocalBackend:
             return (fn(*args) for args in arg_tuples)
         return self._pool.imap(_call, [(fn, args) for args in arg_tuples])
 
+    def submit(self, fn: Callable, args: tuple) -> Future:
+        """Start ``fn(*args)`` on the next free worker (inline, at once, without a pool); its future.
+
+        Units start in the order they were submitted; the future holds the result or the exception.
+        """
+        future: Future = Future()
+        if self._pool is None:
+            try:
+                future.set_result(fn(*args))
+            except Exception as err:  # a unit's error is the future's; a stop signal goes on at once
+                future.set_exception(err)
+            return future
+        # The callbacks run in the pool's result thread; a Future is safe to complete from any thread.
+        self._pool.apply_async(
+            _call, ((fn, args),), callback=future.set_result, error_callback=future.set_exception
+        )
+        return future
+
     def close(self, abort: bool = False) -> None:
         """Let the workers exit once their units are done, or kill them at once if ``abort``.
 
@@ -224,13 +243,24 @@ class RayBackend:
         if self._owns_session:
             ray.init(address=address or None, log_to_driver=False, include_dashboard=False)
         self._max_retries = max_retries
+        self._remotes: dict = {}
         self.workers = int(ray.cluster_resources().get("CPU", 1))
 
     def map(self, fn: Callable, arg_tuples: Sequence[tuple]) -> Iterator:
         """Submit every unit at once; yield results in input order."""
-        remote = self._ray.remote(max_retries=self._max_retries, retry_exceptions=False)(fn)
+        remote = self._remote(fn)
         refs = [remote.remote(*args) for args in arg_tuples]
         return (self._ray.get(ref) for ref in refs)
+
+    def submit(self, fn: Callable, args: tuple) -> Future:
+        """Submit ``fn(*args)`` as a task; a future of its result (Ray's own, from ``ObjectRef.future``)."""
+        return self._remote(fn).remote(*args).future()
+
+    def _remote(self, fn: Callable):
+        # One remote function per unit function: Ray exports a function to the cluster once per wrapper.
+        if fn not in self._remotes:
+            self._remotes[fn] = self._ray.remote(max_retries=self._max_retries, retry_exceptions=False)(fn)
+        return self._remotes[fn]
 
     def close(self, abort: bool = False) -> None:
         """Disconnect from Ray if this backend connected (``abort`` changes nothing here).

@@ -19,6 +19,7 @@ and raise :class:`BuildInterrupted`, which says how far the build got.
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import errno
 import json
@@ -64,7 +65,7 @@ FAULT_POINTS = (
     "merge",  # the merge worker, after lerobot's aggregator wrote .work/merged, before split and attempts
     "finalize",  # the main process, with half of the merged files moved into the root
 )
-FAULT_ATTEMPT = 5
+FAULT_ATTEMPT = 1  # in the first block, which every build simulates before anything else
 
 
 def _fault(point: str) -> None:
@@ -128,8 +129,10 @@ class _Progress:
         self.total, self.phase, self.simulated, self.written = total, "physics", 0, 0
 
     def line(self) -> str:
-        if self.phase == "physics":
+        if self.phase == "physics" and not self.written:
             done = f"{self.simulated} of {self.total} episodes (simulated, none written yet)"
+        elif self.phase == "physics":
+            done = f"{self.simulated} of {self.total} episodes simulated and {self.written} written"
         elif self.phase == "shards":
             done = f"{self.written} of {self.total} episodes (written; all simulated)"
         else:
@@ -202,39 +205,164 @@ def _read_rows(path: Path) -> list[dict]:
     return rows
 
 
-def _run_physics(
-    cfg: BuildConfig, spec: AttemptSpec, work: Path, backend, progress: bool, state: _Progress
-) -> list[dict]:
-    log_path, physics_dir = work / "attempts.jsonl", work / "physics"
-    physics_dir.mkdir(parents=True, exist_ok=True)
-    rows = _read_rows(log_path)
-    # Rewrite the log without a truncated tail before appending to it.
-    log_path.write_text("".join(json.dumps(r) + "\n" for r in rows))
-    kept = state.simulated = sum(bool(r["robot_flag"]) for r in rows)
-    with (
-        open(log_path, "a") as log,
-        _bar(progress, cfg.n_episodes, f"simulate {cfg.task}", initial=kept) as bar,
-    ):
-        while kept < cfg.n_episodes and len(rows) < cfg.max_attempts:
-            start, stop = len(rows), min(len(rows) + 4 * backend.workers * BLOCK_SIZE, cfg.max_attempts)
-            blocks = [list(range(i, min(i + BLOCK_SIZE, stop))) for i in range(start, stop, BLOCK_SIZE)]
-            for block_rows in backend.map(_physics_unit, [(spec, b, str(physics_dir)) for b in blocks]):
-                for row in block_rows:
-                    if kept == cfg.n_episodes:
+class _AttemptLog:
+    """The attempts in index order, appended to ``attempts.jsonl`` as their blocks come back in any order.
+
+    The kept episodes are the first ``n_episodes`` flagged attempts by index: rows are logged only up
+    to the attempt that completes them, so the log and the kept set are the same whatever the order
+    in which the workers finish.
+    """
+
+    def __init__(self, cfg: BuildConfig, work: Path):
+        self.path = work / "attempts.jsonl"
+        self.n_episodes, self.max_attempts = cfg.n_episodes, cfg.max_attempts
+        self.rows = _read_rows(self.path)
+        # Rewrite the log without a truncated tail before appending to it.
+        self.path.write_text("".join(json.dumps(r) + "\n" for r in self.rows))
+        self.kept = [r["attempt_index"] for r in self.rows if r["robot_flag"]]
+        self.next_attempt = len(self.rows)  # the first attempt not yet submitted
+        self._waiting: dict[int, list[dict]] = {}  # finished blocks ahead of the log, by first index
+
+    @property
+    def complete(self) -> bool:
+        """Enough flagged attempts were logged."""
+        return len(self.kept) >= self.n_episodes
+
+    @property
+    def exhausted(self) -> bool:
+        """Every attempt allowed was submitted, and every finished block logged."""
+        return self.next_attempt >= self.max_attempts and not self._waiting
+
+    def next_block(self) -> list[int]:
+        """The next ``BLOCK_SIZE`` attempt indices (fewer at ``max_attempts``), marked as submitted."""
+        block = list(range(self.next_attempt, min(self.next_attempt + BLOCK_SIZE, self.max_attempts)))
+        self.next_attempt += len(block)
+        return block
+
+    def flag_rate(self) -> float:
+        """The share of logged attempts flagged, counting one flagged attempt more (1 before any)."""
+        return (len(self.kept) + 1) / (len(self.rows) + 1)
+
+    def add(self, first: int, rows: list[dict]) -> int:
+        """Take a finished block; log every row the log can now reach in order. Returns the kept gained."""
+        self._waiting[first] = rows
+        before = len(self.kept)
+        with open(self.path, "a") as log:
+            while not self.complete and len(self.rows) in self._waiting:
+                for row in self._waiting.pop(len(self.rows)):
+                    if self.complete:
                         break
-                    rows.append(row)
+                    self.rows.append(row)
                     log.write(json.dumps(row) + "\n")
-                    kept += bool(row["robot_flag"])
-                    state.simulated = kept
-                    bar.update(int(bool(row["robot_flag"])))
-                    bar.set_postfix(attempted=len(rows))
-                log.flush()
-    if kept < cfg.n_episodes:
+                    if row["robot_flag"]:
+                        self.kept.append(row["attempt_index"])
+        if self.complete:
+            self._waiting.clear()  # blocks past the last kept attempt are not logged
+        return len(self.kept) - before
+
+
+def _simulate_and_write(
+    cfg: BuildConfig, spec: AttemptSpec, work: Path, backend, progress: bool, state: _Progress
+) -> tuple[list[dict], list[int], dict, float]:
+    """Simulate attempts until ``n_episodes`` are flagged, and write each shard as soon as its episodes are.
+
+    One queue of units for the backend: physics blocks while more flagged attempts are needed, then
+    the shards whose episodes are known, so a worker that finds no physics left writes a shard instead
+    of waiting for the other workers' last blocks. No more attempts are submitted than the flag rate
+    so far says are needed (an attempt simulated past the last kept one is lost work), and about one
+    unit per worker is queued ahead, so each unit is chosen when a worker is about to be free.
+
+    Returns:
+        The logged rows, the kept attempt indices, the shards' summed timings, and the wall time from
+        the start to the moment the last needed attempt was logged.
+
+    Raises:
+        RuntimeError: If ``max_attempts`` attempts yield too few flagged ones.
+    """
+    physics_dir, t0 = work / "physics", time.perf_counter()
+    physics_dir.mkdir(parents=True, exist_ok=True)
+    (work / "shards").mkdir(exist_ok=True)
+    log = _AttemptLog(cfg, work)
+    timings = dict.fromkeys(("render_s", "write_s", "encode_cpu_s", "writer_cpu_s", "draw_cpu_s"), 0.0)
+    inflight: dict = {}  # future -> ("physics", first attempt, attempts) or ("shard", shard index, episodes)
+    next_shard, physics_s = 0, None
+    state.simulated = min(len(log.kept), cfg.n_episodes)
+    state.written = 0
+
+    def physics_wanted(speculative: bool = False) -> bool:
+        """More attempts are expected to be needed, or (``speculative``) may be and a worker is idle."""
+        if log.complete or log.next_attempt >= cfg.max_attempts:
+            return False
+        if speculative:
+            return len(inflight) < backend.workers
+        pending = sum(n for kind, _, n in inflight.values() if kind == "physics")
+        return len(log.kept) + log.flag_rate() * pending < cfg.n_episodes
+
+    def ready_shard() -> list[int] | None:
+        """The next shard's episodes once they are all known (the last shard's once physics is done)."""
+        episodes = log.kept[next_shard * SHARD_EPISODES : (next_shard + 1) * SHARD_EPISODES]
+        if len(episodes) == SHARD_EPISODES or (log.complete and episodes):
+            return episodes
+        return None
+
+    # The simulate bar until the last needed attempt is logged (shards written meanwhile show in its
+    # postfix), then the write bar: one bar at a time, so a log or a pipe gets plain lines.
+    bars = contextlib.ExitStack()
+    if log.complete:  # resumed after the physics
+        physics_s, state.phase = 0.0, "shards"
+        bar = bars.enter_context(_bar(progress, cfg.n_episodes, f"write {cfg.task}"))
+    else:
+        simulate = _bar(progress, cfg.n_episodes, f"simulate {cfg.task}", initial=state.simulated)
+        bar = bars.enter_context(simulate)
+
+    def count_written(n: int) -> None:
+        state.written += n
+        if log.complete:
+            bar.update(n)
+        else:
+            bar.set_postfix(attempted=len(log.rows), written=state.written)
+
+    with bars:
+        while True:
+            while len(inflight) <= backend.workers:  # one unit queued ahead of the workers
+                if (episodes := None if physics_wanted() else ready_shard()) is not None:
+                    if _shard_path(work, next_shard).exists():  # written before an interruption
+                        count_written(len(episodes))
+                    else:
+                        future = backend.submit(_shard_unit, (cfg.to_dict(), next_shard, episodes, str(work)))
+                        inflight[future] = ("shard", next_shard, len(episodes))
+                    next_shard += 1
+                elif physics_wanted() or physics_wanted(speculative=True):
+                    block = log.next_block()
+                    future = backend.submit(_physics_unit, (spec, block, str(physics_dir)))
+                    inflight[future] = ("physics", block[0], len(block))
+                else:
+                    break
+            if not inflight:
+                break
+            done, _ = concurrent.futures.wait(inflight, return_when=concurrent.futures.FIRST_COMPLETED)
+            for future in done:
+                kind, index, n = inflight.pop(future)
+                result = future.result()
+                if kind == "shard":
+                    for key, value in result.items():
+                        timings[key] += value
+                    count_written(n)
+                elif not log.complete:
+                    bar.update(log.add(index, result))
+                    state.simulated = len(log.kept)
+                    bar.set_postfix(attempted=len(log.rows), written=state.written)
+                    if log.complete:
+                        physics_s, state.phase = time.perf_counter() - t0, "shards"
+                        bars.close()
+                        write = _bar(progress, cfg.n_episodes, f"write {cfg.task}", initial=state.written)
+                        bar = bars.enter_context(write)
+    if not log.complete:  # the loop ends with nothing left to run: every allowed attempt was logged
         raise RuntimeError(
-            f"only {kept} of {len(rows)} attempts were flagged successes; max_attempts={cfg.max_attempts} "
-            f"is too few for n_episodes={cfg.n_episodes}"
+            f"only {len(log.kept)} of {len(log.rows)} attempts were flagged successes; "
+            f"max_attempts={cfg.max_attempts} is too few for n_episodes={cfg.n_episodes}"
         )
-    return rows
+    return log.rows, log.kept, timings, physics_s if physics_s is not None else time.perf_counter() - t0
 
 
 # --- shard phase --------------------------------------------------------------------------------------
@@ -592,31 +720,15 @@ def _build(cfg: BuildConfig, progress: bool, state: _Progress) -> dict:
 
 
 def _build_locked(cfg: BuildConfig, root: Path, work: Path, progress: bool, state: _Progress) -> dict:
-    """The three phases of :func:`build`, run while the lock is held."""
+    """The phases of :func:`build`, run while the lock is held."""
     spec = AttemptSpec(cfg.task, cfg.seed, cfg.perturbation, cfg.plan_from, cfg.flag_mode)
     with running(cfg.backend, cfg.workers, cfg.ray_address) as backend:
         t0 = time.perf_counter()
-        rows = _run_physics(cfg, spec, work, backend, progress, state)
-        t1 = time.perf_counter()
-        kept = [r["attempt_index"] for r in rows if r["robot_flag"]]
-        blocks = [kept[i : i + SHARD_EPISODES] for i in range(0, len(kept), SHARD_EPISODES)]
-        (work / "shards").mkdir(exist_ok=True)
-        timings = dict.fromkeys(("render_s", "write_s", "encode_cpu_s", "writer_cpu_s", "draw_cpu_s"), 0.0)
-        # Shards finished before an interruption are not resubmitted; the bar starts at their episodes,
-        # so its rate and ETA count only the work done now.
-        todo = [j for j in range(len(blocks)) if not _shard_path(work, j).exists()]
-        done = state.written = len(kept) - sum(len(blocks[j]) for j in todo)
-        state.phase = "shards"
-        units = [(cfg.to_dict(), j, blocks[j], str(work)) for j in todo]
-        with _bar(progress, len(kept), f"write {cfg.task}", initial=done) as bar:
-            for j, shard_timings in zip(todo, backend.map(_shard_unit, units), strict=True):
-                for key, value in shard_timings.items():
-                    timings[key] += value
-                bar.update(len(blocks[j]))
-                state.written += len(blocks[j])
-        t2 = time.perf_counter()
+        rows, kept, timings, physics_s = _simulate_and_write(cfg, spec, work, backend, progress, state)
+        t1, t2 = t0 + physics_s, time.perf_counter()
+        n_shards = -(-len(kept) // SHARD_EPISODES)
         state.phase = "merge"
-        (merge_cpu,) = backend.map(_merge_unit, [(cfg.to_dict(), str(work), len(blocks), rows, kept)])
+        (merge_cpu,) = backend.map(_merge_unit, [(cfg.to_dict(), str(work), n_shards, rows, kept)])
     _publish(root, work)
     t3 = time.perf_counter()
     summary = summarize(rows, cfg.task)
@@ -627,6 +739,8 @@ def _build_locked(cfg: BuildConfig, root: Path, work: Path, progress: bool, stat
         episodes=len(kept),
         frames=len(kept) * EPISODE_STEPS,
         splits={"train": cfg.n_episodes - cfg.n_test, "test": cfg.n_test},
+        # physics: until the last kept attempt was logged; shards: from then until the last shard was
+        # written (shards start as soon as their episodes are known, while physics still runs).
         wall_s={"physics": t1 - t0, "shards": t2 - t1, "merge": t3 - t2},
         per_kept_episode_cpu_s={
             "physics_all_attempts": sum(r["physics_s"] for r in rows) / len(kept),

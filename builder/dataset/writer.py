@@ -86,12 +86,41 @@ def _dataset_class():
 
     from .video import EpisodeVideoEncoder
 
+    _skip_embedding_without_images()
+
     class SilentfailDataset(LeRobotDataset):
         @staticmethod
         def _build_streaming_encoder(fps, rgb_encoder, depth_encoder, encoder_queue_maxsize, encoder_threads):
             return EpisodeVideoEncoder(fps, rgb_encoder, threads=encoder_threads)
 
     return SilentfailDataset
+
+
+def _skip_embedding_without_images() -> None:
+    """Make lerobot's writer skip ``embed_images`` for an episode table with no image or audio column.
+
+    lerobot 0.6.1 saves every episode through ``embed_images``, a row-by-row ``datasets.map`` of
+    ``embed_table_storage``. For a table without a feature that stores file bytes (an ``Image`` or
+    ``Audio`` column; videos are MP4 files beside the table, not columns) that returns the same arrays,
+    so it only costs time: 0.2 CPU s of the writer's 0.4 to 0.5 per 400-frame episode here, measured
+    with cProfile on a shard worker. The wrapper calls the original whenever a column needs it, and the
+    episode files are identical with and without it (``tests/builder/test_writer.py``). Installed once,
+    in the processes that write datasets.
+    """
+    from datasets.features.features import require_storage_embed
+    from lerobot.datasets import dataset_writer
+
+    original = dataset_writer.embed_images
+    if getattr(original, "__wrapped__", None) is not None:
+        return
+
+    @functools.wraps(original)
+    def embed_images(dataset):
+        if any(require_storage_embed(feature) for feature in dataset.features.values()):
+            return original(dataset)
+        return dataset
+
+    dataset_writer.embed_images = embed_images
 
 
 def create_dataset(root: Path, repo_id: str, image_size: tuple[int, int], vcodec: str):
@@ -102,7 +131,6 @@ def create_dataset(root: Path, repo_id: str, image_size: tuple[int, int], vcodec
     streaming encoder (see ``builder/dataset/video.py`` for why).
     """
     import av.logging
-
     import datasets
 
     datasets.disable_progress_bars()  # one bar per saved episode otherwise

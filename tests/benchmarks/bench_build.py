@@ -15,14 +15,17 @@ What it measures, all on this machine and in this run:
 * **floor**: the same work with nothing around it, serially in this process, on the first kept
   episodes of the largest build: physics of both passes (``Simulator.run``), drawing 400 top-camera
   frames with the builder's settings (``top_camera``, no shadows or MSAA), and encoding those 400
-  frames with the builder's codec settings straight through PyAV. Divided over the cores used.
+  frames with the builder's codec settings straight through PyAV. Its core-seconds divided over the
+  cores used.
 * **reference**: ACT's ``record_sim_episodes.py`` pattern on the same episodes: the end-effector pass
   and the joint replay, each rendering top, angle and front_close at the scenes' default quality
   (shadows, 4x MSAA) after the reset and after every control step. Writing its HDF5 is excluded,
   which makes the reference faster than ACT's script, so reference/ours is a lower bound.
 
-The ratios ours/floor (goal <= 1.2) and reference/ours (goal >= 30) are printed per wall second and
-per CPU second. Markdown tables go to stdout and a JSON object of every number is its last line.
+The ratios ours/floor (goal <= 1.1 by wall at 100 kept episodes, <= 1.15 at 500) and reference/ours
+(goal >= 30) are printed per wall second and per CPU second. The floor's wall time is its parts'
+core-seconds over the cores (see :func:`floor_wall_per_episode`). Markdown tables go to stdout and
+a JSON object of every number is its last line.
 """
 
 from __future__ import annotations
@@ -47,6 +50,9 @@ if TYPE_CHECKING:
     from builder.sim.perturb import EpisodeSetup
 
 CAMERAS = ("top", "angle", "front_close")  # the three cameras ACT's sim environments render
+# ours / floor by wall (issue 17): 1.1 for a build of 100 kept episodes, 1.15 for 500 and more (the
+# fixed costs weigh less, but a longer build's merge is longer); 1.2 for the smaller builds.
+GOALS_OURS_OVER_FLOOR = {100: 1.1, 500: 1.15}
 GOAL_OURS_OVER_FLOOR = 1.2
 GOAL_REFERENCE_OVER_OURS = 30.0
 RSS_SAMPLE_S = 0.05
@@ -349,25 +355,47 @@ def reference_episode(cfg: BuildConfig, index: int, image_size: tuple[int, int],
 # --- report -----------------------------------------------------------------------------------------
 
 
+def goal_for(episodes: int) -> float:
+    """The ours / floor goal by wall for a build of ``episodes`` kept episodes."""
+    sizes = [n for n in GOALS_OURS_OVER_FLOOR if n <= episodes]
+    return GOALS_OURS_OVER_FLOOR[max(sizes)] if sizes else GOAL_OURS_OVER_FLOOR
+
+
 def _cores(workers: int) -> int:
     available = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     return min(workers or available, available)
+
+
+def floor_wall_per_episode(floor: dict, cores: int) -> float:
+    """The least wall time per episode that the floor's work can take on ``cores`` cores.
+
+    Each part occupies the cores for its CPU seconds, or its wall seconds where it waited: the part's
+    core-seconds, spread over every core. The serial wall time alone is not that bound: llvmpipe
+    draws on several threads, so the serial drawing already uses more than one core (its wall time
+    is below its CPU time), and dividing that wall time by the cores again counts the same
+    parallelism twice; that earlier definition is still reported as ``floor_serial_wall_s_per_episode``.
+    """
+    return sum(max(floor[k]) for k in FLOOR_PARTS) / cores
 
 
 def build_ratios(build: dict, floor: dict, cores: int) -> dict:
     """ours / floor of one build, per wall second and per CPU second of a kept episode."""
     n = build["episodes"]
     ours_wall, ours_cpu = sum(build["wall_s"].values()) / n, build["tree_cpu_s"] / n
-    floor_wall = sum(floor[k][0] for k in FLOOR_PARTS) / cores
+    floor_wall = floor_wall_per_episode(floor, cores)
+    serial_wall = sum(floor[k][0] for k in FLOOR_PARTS) / cores
     floor_cpu = sum(floor[k][1] for k in FLOOR_PARTS)
     return {
         "episodes": n,
         "ours_wall_s_per_episode": ours_wall,
         "ours_cpu_s_per_episode": ours_cpu,
         "floor_wall_s_per_episode": floor_wall,
+        "floor_serial_wall_s_per_episode": serial_wall,
         "floor_cpu_s_per_episode": floor_cpu,
         "ours_over_floor_wall": ours_wall / floor_wall,
+        "ours_over_floor_serial_wall": ours_wall / serial_wall,
         "ours_over_floor_cpu": ours_cpu / floor_cpu,
+        "cores_used": ours_cpu / ours_wall,
     }
 
 
@@ -455,7 +483,9 @@ def print_report(
         print(f"| {label} | " + " | ".join(cells) + " |")
     print(
         f"\nFloor per episode on {cores} cores: {ratios['floor_wall_s_per_episode']:.2f} s wall "
-        f"(serial wall / {cores}), {ratios['floor_cpu_s_per_episode']:.2f} CPU s (not divided)."
+        f"(each part's core-seconds, the larger of its CPU and wall seconds, over {cores} cores), "
+        f"{ratios['floor_cpu_s_per_episode']:.2f} CPU s (not divided); the serial wall time over {cores}, "
+        f"which counts llvmpipe's own threads twice, is {ratios['floor_serial_wall_s_per_episode']:.2f} s."
     )
     print(f"\nFloor replays the build's own episodes: {'yes' if floor['same_episodes'] else 'NO'}")
     if reference:
@@ -471,21 +501,22 @@ def print_report(
                 f"Reference simulates the builder's physics exactly: "
                 f"{'yes' if all(r['same_physics'] for r in reference) else 'NO'}"
             )
-    print("\n| ratio | wall | CPU | goal |")
-    print("|---|---|---|---|")
+    print("\n| ratio | wall | CPU | wall, over the serial floor | cores busy | goal (wall) |")
+    print("|---|---|---|---|---|---|")
     for r in ratios["by_size"]:
         print(
             f"| ours / floor, build of {r['episodes']} | {r['ours_over_floor_wall']:.2f} "
-            f"| {r['ours_over_floor_cpu']:.2f} | <= {GOAL_OURS_OVER_FLOOR} |"
+            f"| {r['ours_over_floor_cpu']:.2f} | {r['ours_over_floor_serial_wall']:.2f} "
+            f"| {r['cores_used']:.2f} of {cores} | <= {goal_for(r['episodes'])} |"
         )
     if reference:
         print(
             f"| reference / ours | {ratios['reference_over_ours_wall']:.1f} "
-            f"| {ratios['reference_over_ours_cpu']:.1f} | >= {GOAL_REFERENCE_OVER_OURS:.0f} |"
+            f"| {ratios['reference_over_ours_cpu']:.1f} | | | >= {GOAL_REFERENCE_OVER_OURS:.0f} |"
         )
     print(
         f"\nreference / ours uses the build of {builds[-1]['episodes']} kept episodes. Wall: ours is the "
-        f"build's wall time per kept episode on {cores} cores, the floor its serial time over {cores}, "
+        f"build's wall time per kept episode on {cores} cores, the floor its core-seconds over {cores}, "
         "the reference one process as ACT runs it. CPU: CPU seconds per episode of each, all processes "
         "and threads."
     )

@@ -158,7 +158,7 @@ def reference(tmp_path_factory) -> Path:
 
 # What the work area shows when the kill came where it was meant to.
 _EVIDENCE = {
-    "physics": lambda w: any((w / "physics").glob("attempt_*.npz")) and not (w / "shards").exists(),
+    "physics": lambda w: any((w / "physics").glob("attempt_*.npz")) and not any((w / "shards").glob("*")),
     "shard": lambda w: (
         (w / "shards" / "shard_0001.tmp").is_dir() and not (w / "shards" / "shard_0001").exists()
     ),

@@ -86,9 +86,8 @@ def test_answer_key_and_public_test_reproduce_the_test_labels(source, released):
 
 def test_public_datasets_load_with_lerobot_and_datasets(released, tmp_path):
     """Both parts load through LeRobotDataset (frames and video) and the test part through load_dataset."""
-    from lerobot.datasets.lerobot_dataset import LeRobotDataset
-
     from datasets import load_dataset
+    from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     key = json.loads(released["answer_key"].read_text())
     test = LeRobotDataset(key["public_dataset"], root=released["test"])

@@ -1,12 +1,15 @@
 """Build a dataset: simulate attempts until enough are flagged, render and write them, merge.
 
-The build runs in three resumable phases inside ``ROOT/.work``:
+The build runs in resumable units inside ``ROOT/.work``, on one queue of the backend's workers:
 
-1. physics: attempts in index order, in blocks on the workers; each flagged attempt's arrays go to
-   ``physics/attempt_NNNNNN.npz`` and every attempt's row is appended to ``attempts.jsonl``. The kept
-   episodes are the first ``n_episodes`` flagged attempts by index, whatever the worker count.
+1. physics: attempts in index order, in blocks; each flagged attempt's arrays go to
+   ``physics/attempt_NNNNNN.npz`` and every attempt's row is appended to ``attempts.jsonl`` in index
+   order, whatever order the blocks finish in. The kept episodes are the first ``n_episodes``
+   flagged attempts by index, whatever the worker count.
 2. shards: kept episodes in contiguous blocks, each rendered and written as its own LeRobot dataset
-   ``shards/shard_NNNN`` (built under a ``.tmp`` name and renamed when finalized).
+   ``shards/shard_NNNN`` (built under a ``.tmp`` name and renamed when finalized). A shard starts as
+   soon as its episodes are known, so the last physics blocks and the first shards share the
+   workers instead of one phase waiting for the other's last unit.
 3. merge: lerobot's aggregator joins the shards; the split, the attempts table and the config are
    added, and the result is moved into ROOT.
 

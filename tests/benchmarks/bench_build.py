@@ -223,7 +223,9 @@ def _median(times: list[tuple[float, float]]) -> tuple[float, float]:
     return float(np.median([t[0] for t in times])), float(np.median([t[1] for t in times]))
 
 
-def measure_floor(root: Path, n_physics: int, image_size: tuple[int, int], tmp: Path) -> dict:
+def measure_floor(
+    root: Path, n_physics: int, image_size: tuple[int, int], tmp: Path, before_timing=None
+) -> dict:
     """Physics, drawing and encoding alone, serially, on the first kept episodes of the build at ``root``.
 
     Returns:
@@ -241,6 +243,8 @@ def measure_floor(root: Path, n_physics: int, image_size: tuple[int, int], tmp: 
     cfg, kept = kept_attempts(root)
     sim = worker_simulator(cfg.task)
     sim.run(attempt_setup(cfg, kept[0]))  # warm-up: first-call allocations
+    if before_timing is not None:
+        before_timing()
     records, times = [], {}
     for i, index in enumerate(kept[:n_physics]):
         setup = attempt_setup(cfg, index)
@@ -275,6 +279,62 @@ def measure_floor_on(root: Path, args, image_size: tuple[int, int], tmp: Path) -
     """:func:`measure_floor` on the build at ``root``, announced on stderr."""
     print(f"measuring the floor on {root.name} ...", file=sys.stderr, flush=True)
     return measure_floor(root, args.floor_episodes, image_size, tmp)  # capped at the build's episodes
+
+
+_BUSY_FLOOR_WORKER = """
+import json, sys
+from pathlib import Path
+sys.path.insert(0, sys.argv[1])
+import bench_build
+
+def wait_for_go():
+    print("ready", flush=True)
+    sys.stdin.readline()
+
+root, tmp = Path(sys.argv[2]), Path(sys.argv[6])
+n_physics, height, width = (int(v) for v in sys.argv[3:6])
+floor = bench_build.measure_floor(root, n_physics, (height, width), tmp, before_timing=wait_for_go)
+print(json.dumps(floor), flush=True)
+"""
+
+
+def measure_busy_floor(root: Path, args, image_size: tuple[int, int], tmp: Path, cores: int) -> dict:
+    """The floor measured in ``cores`` processes at once, one per core: the bare work with every core busy.
+
+    The serial floor runs alone, so the other cores idle while it draws and encodes; a build keeps every
+    core busy, and cores that share caches, memory bandwidth and the host slow each other down. Each
+    process loads the scene and warms up, then all start their timed work together; the one that ends
+    first leaves the others a few seconds alone, so this is still a lower bound on the contended cost.
+
+    Returns:
+        :func:`mean_floor` of the processes' floors.
+    """
+    print(f"measuring the floor on {cores} cores at once on {root.name} ...", file=sys.stderr, flush=True)
+    height, width = image_size
+    procs = []
+    for i in range(cores):
+        work = tmp / f"busy_floor_{i}"
+        work.mkdir(parents=True, exist_ok=True)
+        cmd = [sys.executable, "-c", _BUSY_FLOOR_WORKER, str(Path(__file__).parent), str(root)]
+        cmd += [str(args.floor_episodes), str(height), str(width), str(work)]
+        procs.append(subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True))
+    try:
+        for proc in procs:
+            if proc.stdout.readline().strip() != "ready":
+                raise RuntimeError("a busy-floor process ended before its timed work")
+        for proc in procs:
+            proc.stdin.write("go\n")
+            proc.stdin.flush()
+        floors = [json.loads(proc.stdout.readline()) for proc in procs]
+        for proc in procs:
+            if proc.wait() != 0:
+                raise RuntimeError(f"a busy-floor process failed (exit status {proc.returncode})")
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return mean_floor([{k: tuple(v) if isinstance(v, list) else v for k, v in f.items()} for f in floors])
 
 
 def mean_floor(floors: list[dict]) -> dict:
@@ -378,8 +438,11 @@ def floor_wall_per_episode(floor: dict, cores: int) -> float:
     return sum(max(floor[k]) for k in FLOOR_PARTS) / cores
 
 
-def build_ratios(build: dict, floor: dict, cores: int) -> dict:
-    """ours / floor of one build, per wall second and per CPU second of a kept episode."""
+def build_ratios(build: dict, floor: dict, cores: int, busy_floor: dict | None = None) -> dict:
+    """ours / floor of one build, per wall second and per CPU second of a kept episode.
+
+    With ``busy_floor`` (:func:`measure_busy_floor`), also ours over the floor measured with every core busy.
+    """
     n = build["episodes"]
     ours_wall, ours_cpu = sum(build["wall_s"].values()) / n, build["tree_cpu_s"] / n
     floor_wall = floor_wall_per_episode(floor, cores)
@@ -396,6 +459,14 @@ def build_ratios(build: dict, floor: dict, cores: int) -> dict:
         "ours_over_floor_serial_wall": ours_wall / serial_wall,
         "ours_over_floor_cpu": ours_cpu / floor_cpu,
         "cores_used": ours_cpu / ours_wall,
+        **(
+            {
+                "busy_floor_wall_s_per_episode": floor_wall_per_episode(busy_floor, cores),
+                "ours_over_busy_floor_wall": ours_wall / floor_wall_per_episode(busy_floor, cores),
+            }
+            if busy_floor is not None
+            else {}
+        ),
     }
 
 
@@ -423,9 +494,11 @@ def stage_shares(build: dict, floor: dict) -> list[dict]:
     ]
 
 
-def summarize(builds: list[dict], floor: dict, reference: list[dict], cores: int) -> dict:
+def summarize(
+    builds: list[dict], floor: dict, reference: list[dict], cores: int, busy_floor: dict | None = None
+) -> dict:
     """The ratios of every build, those of the largest (the most amortized) at the top level."""
-    by_size = [build_ratios(b, floor, cores) for b in builds]
+    by_size = [build_ratios(b, floor, cores, busy_floor) for b in builds]
     out = {k: v for k, v in by_size[-1].items() if k != "episodes"}
     out["by_size"] = by_size
     out["stages"] = {b["episodes"]: stage_shares(b, floor) for b in builds}
@@ -443,7 +516,14 @@ def summarize(builds: list[dict], floor: dict, reference: list[dict], cores: int
 
 
 def print_report(
-    args, builds: list[dict], floor: dict, reference: list[dict], ratios: dict, cores: int, load: tuple
+    args,
+    builds: list[dict],
+    floor: dict,
+    reference: list[dict],
+    ratios: dict,
+    cores: int,
+    load: tuple,
+    busy_floor: dict | None = None,
 ) -> None:
     """Markdown tables of the run."""
     from builder.constants import EPISODE_STEPS
@@ -472,14 +552,16 @@ def print_report(
     )
     runs = floor["runs"]
     labels = ["before the largest build", "after it"] if len(runs) == 2 else ["after the build"]
-    print("| floor, per episode (serial), wall / CPU s | " + " | ".join(labels) + " | used (mean) |")
-    print("|---|" + "---|" * (len(runs) + 1))
+    columns = [*runs, floor, *([busy_floor] if busy_floor else [])]
+    busy = [f"{cores} at once, after it (mean)"] if busy_floor else []
+    print("| floor, per episode, wall / CPU s | " + " | ".join([*labels, "used (mean)", *busy]) + " |")
+    print("|---|" + "---|" * len(columns))
     for key, label in (
         ("physics", "physics, both passes"),
         ("render", "draw 400 top frames"),
         ("encode", "encode 400 frames (PyAV)"),
     ):
-        cells = [f"{r[key][0]:.2f} / {r[key][1]:.2f}" for r in [*runs, floor]]
+        cells = [f"{r[key][0]:.2f} / {r[key][1]:.2f}" for r in columns]
         print(f"| {label} | " + " | ".join(cells) + " |")
     print(
         f"\nFloor per episode on {cores} cores: {ratios['floor_wall_s_per_episode']:.2f} s wall "
@@ -501,18 +583,22 @@ def print_report(
                 f"Reference simulates the builder's physics exactly: "
                 f"{'yes' if all(r['same_physics'] for r in reference) else 'NO'}"
             )
-    print("\n| ratio | wall | CPU | wall, over the serial floor | cores busy | goal (wall) |")
-    print("|---|---|---|---|---|---|")
+    print(
+        "\n| ratio | wall | CPU | wall, over the serial floor | wall, over the floor with every core busy "
+        "| cores busy | goal (wall) |"
+    )
+    print("|---|---|---|---|---|---|---|")
     for r in ratios["by_size"]:
+        over_busy = f"{r['ours_over_busy_floor_wall']:.2f}" if "ours_over_busy_floor_wall" in r else "-"
         print(
             f"| ours / floor, build of {r['episodes']} | {r['ours_over_floor_wall']:.2f} "
-            f"| {r['ours_over_floor_cpu']:.2f} | {r['ours_over_floor_serial_wall']:.2f} "
+            f"| {r['ours_over_floor_cpu']:.2f} | {r['ours_over_floor_serial_wall']:.2f} | {over_busy} "
             f"| {r['cores_used']:.2f} of {cores} | <= {goal_for(r['episodes'])} |"
         )
     if reference:
         print(
             f"| reference / ours | {ratios['reference_over_ours_wall']:.1f} "
-            f"| {ratios['reference_over_ours_cpu']:.1f} | | | >= {GOAL_REFERENCE_OVER_OURS:.0f} |"
+            f"| {ratios['reference_over_ours_cpu']:.1f} | | | | >= {GOAL_REFERENCE_OVER_OURS:.0f} |"
         )
     print(
         f"\nreference / ours uses the build of {builds[-1]['episodes']} kept episodes. Wall: ours is the "
@@ -627,14 +713,16 @@ def main(argv: list[str] | None = None) -> int:
         largest = base / f"build_{sizes[-1]}"
         floors.append(measure_floor_on(largest, args, image_size, Path(tmp)))
         floor = mean_floor(floors)
+        # With one core there is nothing to contend with: the serial floor is the busy one.
+        busy_floor = measure_busy_floor(largest, args, image_size, Path(tmp), cores) if cores > 1 else None
         cfg, kept = kept_attempts(largest)
         reference = []
         for index in kept[: args.ref_episodes]:
             print(f"reference episode (attempt {index}) ...", file=sys.stderr, flush=True)
             reference.append(reference_episode(cfg, index, image_size, args.ref_steps))
-    ratios = summarize(builds, floor, reference, cores)
+    ratios = summarize(builds, floor, reference, cores, busy_floor)
     load = (load_before, os.getloadavg()[0])
-    print_report(args, builds, floor, reference, ratios, cores, load)
+    print_report(args, builds, floor, reference, ratios, cores, load, busy_floor)
     print(
         json.dumps(
             {
@@ -643,6 +731,7 @@ def main(argv: list[str] | None = None) -> int:
                 "load_avg": load,
                 "builds": builds,
                 "floor": floor,
+                "busy_floor": busy_floor,
                 "reference": reference,
                 "ratios": ratios,
             }

@@ -16,7 +16,8 @@ What it measures, all on this machine and in this run:
   episodes of the largest build: physics of both passes (``Simulator.run``), drawing 400 top-camera
   frames with the builder's settings (``top_camera``, no shadows or MSAA), and encoding those 400
   frames with the builder's codec settings straight through PyAV. Its core-seconds divided over the
-  cores used.
+  cores used. It is also measured with every core busy, in one process per core at once
+  (:func:`measure_busy_floor`), which shows how much the cores slow each other down.
 * **reference**: ACT's ``record_sim_episodes.py`` pattern on the same episodes: the end-effector pass
   and the joint replay, each rendering top, angle and front_close at the scenes' default quality
   (shadows, 4x MSAA) after the reset and after every control step. Writing its HDF5 is excluded,

@@ -232,9 +232,9 @@ class _AttemptLog:
         return len(self.kept) >= self.n_episodes
 
     @property
-    def exhausted(self) -> bool:
-        """Every attempt allowed was submitted, and every finished block logged."""
-        return self.next_attempt >= self.max_attempts and not self._waiting
+    def all_submitted(self) -> bool:
+        """Every attempt that ``max_attempts`` allows was handed out by :meth:`next_block`."""
+        return self.next_attempt >= self.max_attempts
 
     def next_block(self) -> list[int]:
         """The next ``BLOCK_SIZE`` attempt indices (fewer at ``max_attempts``), marked as submitted."""
@@ -289,17 +289,21 @@ def _simulate_and_write(
     timings = dict.fromkeys(("render_s", "write_s", "encode_cpu_s", "writer_cpu_s", "draw_cpu_s"), 0.0)
     inflight: dict = {}  # future -> ("physics", first attempt, attempts) or ("shard", shard index, episodes)
     next_shard, physics_s = 0, None
-    state.simulated = min(len(log.kept), cfg.n_episodes)
-    state.written = 0
+    state.simulated, state.written = len(log.kept), 0
 
     def physics_wanted(speculative: bool = False) -> bool:
         """More attempts are expected to be needed, or (``speculative``) may be and a worker is idle."""
-        if log.complete or log.next_attempt >= cfg.max_attempts:
+        if log.complete or log.all_submitted:
             return False
         if speculative:
             return len(inflight) < backend.workers
         pending = sum(n for kind, _, n in inflight.values() if kind == "physics")
         return len(log.kept) + log.flag_rate() * pending < cfg.n_episodes
+
+    def submit_physics() -> None:
+        block = log.next_block()
+        future = backend.submit(_physics_unit, (spec, block, str(physics_dir)))
+        inflight[future] = ("physics", block[0], len(block))
 
     def ready_shard() -> list[int] | None:
         """The next shard's episodes once they are all known (the last shard's once physics is done)."""
@@ -328,17 +332,17 @@ def _simulate_and_write(
     with bars:
         while True:
             while len(inflight) <= backend.workers:  # one unit queued ahead of the workers
-                if (episodes := None if physics_wanted() else ready_shard()) is not None:
+                if physics_wanted():
+                    submit_physics()
+                elif (episodes := ready_shard()) is not None:
                     if _shard_path(work, next_shard).exists():  # written before an interruption
                         count_written(len(episodes))
                     else:
                         future = backend.submit(_shard_unit, (cfg.to_dict(), next_shard, episodes, str(work)))
                         inflight[future] = ("shard", next_shard, len(episodes))
                     next_shard += 1
-                elif physics_wanted() or physics_wanted(speculative=True):
-                    block = log.next_block()
-                    future = backend.submit(_physics_unit, (spec, block, str(physics_dir)))
-                    inflight[future] = ("physics", block[0], len(block))
+                elif physics_wanted(speculative=True):
+                    submit_physics()
                 else:
                     break
             if not inflight:

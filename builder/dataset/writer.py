@@ -103,9 +103,10 @@ def _skip_embedding_without_images() -> None:
     ``embed_table_storage``. For a table without a feature that stores file bytes (an ``Image`` or
     ``Audio`` column; videos are MP4 files beside the table, not columns) that returns the same arrays,
     so it only costs time: 0.2 CPU s of the writer's 0.4 to 0.5 per 400-frame episode here, measured
-    with cProfile on a shard worker. The wrapper calls the original whenever a column needs it, and the
-    episode files are identical with and without it (``tests/builder/test_writer.py``). Installed once,
-    in the processes that write datasets.
+    with cProfile on a shard worker. The wrapper calls the original whenever a column needs it. The
+    episode files hold the same tables with and without it, all but the ``fingerprint`` that
+    ``datasets.map`` adds to their schema metadata, which no reader uses (``tests/builder/test_writer.py``).
+    Installed once, in the processes that write datasets.
     """
     from datasets.features.features import require_storage_embed
     from lerobot.datasets import dataset_writer

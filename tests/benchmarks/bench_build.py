@@ -51,10 +51,9 @@ if TYPE_CHECKING:
     from builder.sim.perturb import EpisodeSetup
 
 CAMERAS = ("top", "angle", "front_close")  # the three cameras ACT's sim environments render
-# ours / floor by wall (issue 17): 1.1 for a build of 100 kept episodes, 1.15 for 500 and more (the
-# fixed costs weigh less, but a longer build's merge is longer); 1.2 for the smaller builds.
-GOALS_OURS_OVER_FLOOR = {100: 1.1, 500: 1.15}
-GOAL_OURS_OVER_FLOOR = 1.2
+# ours / floor by wall, from a build size up (issue 17): 1.2 below 100 kept episodes, 1.1 from 100, 1.15
+# from 500 (the fixed costs weigh less, but a longer build's merge is longer).
+GOALS_OURS_OVER_FLOOR = {0: 1.2, 100: 1.1, 500: 1.15}
 GOAL_REFERENCE_OVER_OURS = 30.0
 RSS_SAMPLE_S = 0.05
 
@@ -335,7 +334,7 @@ def measure_busy_floor(root: Path, args, image_size: tuple[int, int], tmp: Path,
             if proc.poll() is None:
                 proc.kill()
                 proc.wait()
-    return mean_floor([{k: tuple(v) if isinstance(v, list) else v for k, v in f.items()} for f in floors])
+    return mean_floor(floors)
 
 
 def mean_floor(floors: list[dict]) -> dict:
@@ -418,8 +417,7 @@ def reference_episode(cfg: BuildConfig, index: int, image_size: tuple[int, int],
 
 def goal_for(episodes: int) -> float:
     """The ours / floor goal by wall for a build of ``episodes`` kept episodes."""
-    sizes = [n for n in GOALS_OURS_OVER_FLOOR if n <= episodes]
-    return GOALS_OURS_OVER_FLOOR[max(sizes)] if sizes else GOAL_OURS_OVER_FLOOR
+    return GOALS_OURS_OVER_FLOOR[max(n for n in GOALS_OURS_OVER_FLOOR if n <= episodes)]
 
 
 def _cores(workers: int) -> int:
@@ -449,6 +447,7 @@ def build_ratios(build: dict, floor: dict, cores: int, busy_floor: dict | None =
     floor_wall = floor_wall_per_episode(floor, cores)
     serial_wall = sum(floor[k][0] for k in FLOOR_PARTS) / cores
     floor_cpu = sum(floor[k][1] for k in FLOOR_PARTS)
+    busy_wall = floor_wall_per_episode(busy_floor, cores) if busy_floor is not None else None
     return {
         "episodes": n,
         "ours_wall_s_per_episode": ours_wall,
@@ -461,11 +460,8 @@ def build_ratios(build: dict, floor: dict, cores: int, busy_floor: dict | None =
         "ours_over_floor_cpu": ours_cpu / floor_cpu,
         "cores_used": ours_cpu / ours_wall,
         **(
-            {
-                "busy_floor_wall_s_per_episode": floor_wall_per_episode(busy_floor, cores),
-                "ours_over_busy_floor_wall": ours_wall / floor_wall_per_episode(busy_floor, cores),
-            }
-            if busy_floor is not None
+            {"busy_floor_wall_s_per_episode": busy_wall, "ours_over_busy_floor_wall": ours_wall / busy_wall}
+            if busy_wall is not None
             else {}
         ),
     }

@@ -40,6 +40,6 @@ def test_a_resumed_log_drops_a_cut_last_line_and_goes_on_from_it(tmp_path):
     log = _AttemptLog(cfg, tmp_path)
     assert log.rows == rows and log.kept == [0] and not log.complete
     assert log.next_block() == [2, 3, 4, 5]
-    assert log.next_block() == [] and log.next_attempt == 6  # max_attempts
+    assert log.next_block() == [] and log.next_attempt == 6 and log.all_submitted  # max_attempts
     log.add(2, _rows(2, [False, False, True, False]))
-    assert log.exhausted and not log.complete and log.kept == [0, 4]
+    assert not log.complete and log.kept == [0, 4] and len(log.rows) == 6

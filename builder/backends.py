@@ -94,6 +94,21 @@ class _PoolWorker(SpawnProcess):
         """SIGKILL: a starting worker has SIGTERM blocked, and one may have inherited it ignored."""
         self.kill()
 
+    def run(self) -> None:
+        """The pool's worker loop; once the pool is closed and it returns, exit without the teardown.
+
+        A spawned worker otherwise leaves through ``sys.exit``, and the interpreter's teardown of what
+        the units imported (lerobot, torch, datasets) took 1.1 s of wall time at the end of every build,
+        with the main process waiting in ``Pool.join`` (two workers, 2-core machine). Nothing is lost:
+        every unit has returned and closed its files by then, and the worker holds nothing that
+        outlives it (see :func:`_init_worker`). A loop that raises leaves the usual way, with its
+        traceback and exit status.
+        """
+        super().run()
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
+
 
 class _Pool(multiprocessing.pool.Pool):
     """A spawn pool whose workers, the first ones and any started to replace one, are :class:`_PoolWorker`."""

@@ -10,8 +10,10 @@ The build runs in resumable units inside ``ROOT/.work``, on one queue of the bac
    ``shards/shard_NNNN`` (built under a ``.tmp`` name and renamed when finalized). A shard starts as
    soon as its episodes are known, so the last physics blocks and the first shards share the
    workers instead of one phase waiting for the other's last unit.
-3. merge: lerobot's aggregator joins the shards; the split, the attempts table and the config are
-   added, and the result is moved into ROOT.
+3. merges: lerobot's aggregator joins the shards in a tree (:mod:`builder.merge_tree`): groups of
+   shards in ``merges/`` as soon as a group is written, while later shards are still being written,
+   and last the root, which joins what is left into ``merged`` with the split, the attempts table
+   and the config; the result is moved into ROOT.
 
 A killed build restarts from what the finished units left, so it ends with the same data. Every
 argument is checked before the root is created (a build that fails before its first attempt is
@@ -33,6 +35,7 @@ import signal
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -42,6 +45,7 @@ from .backends import running
 from .config import BuildConfig, SimulateConfig
 from .constants import ATTEMPTS_FILE, BUILD_CONFIG_FILE, EPISODE_STEPS, FPS
 from .lock import LOCK_FILE, BuildLock, RootLockedError, holder
+from .merge_tree import Merge, Shard, merge_tree
 from .sim.labels import gt_criteria, label_thresholds
 from .sim.rollout import EpisodeRecord
 
@@ -50,6 +54,7 @@ logger = logging.getLogger(__name__)
 WORK_DIR = ".work"
 BLOCK_SIZE = 4  # attempts per physics unit
 SHARD_EPISODES = 10  # kept episodes per shard unit
+MERGE_FAN_IN = 8  # sources per merge unit (builder.merge_tree)
 _MERGED_MARKER = "merged.done"
 # A finished build's work area is renamed to this before it is deleted, so a kill during the deletion
 # leaves a complete root (no .work) and only this leftover, which the next command removes.
@@ -65,7 +70,8 @@ FAULT_POINTS = (
     "physics",  # a physics worker, after it saved attempt FAULT_ATTEMPT's arrays
     "shard",  # a shard worker, after the first episode of shard 1 was added (a half-written shard)
     "rename",  # a shard worker, with shard 0 finalized under its .tmp name, before the rename
-    "merge",  # the merge worker, after lerobot's aggregator wrote .work/merged, before split and attempts
+    "group",  # a merge worker, with merge level1_0000 written under its .tmp name, before the rename
+    "merge",  # the root merge's worker, after the aggregator wrote .work/merged, before split and attempts
     "finalize",  # the main process, with half of the merged files moved into the root
 )
 FAULT_ATTEMPT = 1  # in the first block, which every build simulates before anything else
@@ -264,20 +270,31 @@ class _AttemptLog:
         return len(self.kept) - before
 
 
-def _simulate_and_write(
+@dataclass
+class _Run:
+    """What :func:`_run_units` hands back: the attempts, the kept set, the timings, the phase ends."""
+
+    rows: list[dict]
+    kept: list[int]
+    timings: dict  # the shards' summed timings and every merge's CPU seconds (``merge_cpu_s``)
+    physics_end: float  # perf_counter when the last needed attempt was logged
+    shards_end: float  # perf_counter when the last shard was written
+
+
+def _run_units(
     cfg: BuildConfig, spec: AttemptSpec, work: Path, backend, progress: bool, state: _Progress
-) -> tuple[list[dict], list[int], dict, float]:
-    """Simulate attempts until ``n_episodes`` are flagged, and write each shard as soon as its episodes are.
+) -> _Run:
+    """Simulate attempts until ``n_episodes`` are flagged, write each shard and merge as soon as it can.
 
-    One queue of units for the backend: physics blocks while more flagged attempts are needed, then
-    the shards whose episodes are known, so a worker that finds no physics left writes a shard instead
-    of waiting for the other workers' last blocks. No more attempts are submitted than the flag rate
-    so far says are needed (an attempt simulated past the last kept one is lost work), and about one
-    unit per worker is queued ahead, so each unit is chosen when a worker is about to be free.
-
-    Returns:
-        The logged rows, the kept attempt indices, the shards' summed timings, and the wall time from
-        the start to the moment the last needed attempt was logged.
+    One queue of units for the backend, chosen in this order whenever a worker is about to be free
+    (about one unit per worker is queued ahead): physics blocks while more flagged attempts are
+    needed; a merge of the tree (:mod:`builder.merge_tree`) whose sources are all written; the next
+    shard whose episodes are all known; speculative physics for a worker that would otherwise idle. A
+    worker that finds no physics left writes a shard instead of waiting for the other workers' last
+    blocks, and most of the merging is done while shards are still being written, so after the last
+    shard only the root merge, of at most ``MERGE_FAN_IN`` sources, is left. No more attempts are
+    submitted than the flag rate so far says are needed (an attempt simulated past the last kept one
+    is lost work).
 
     Raises:
         RuntimeError: If ``max_attempts`` attempts yield too few flagged ones.
@@ -285,10 +302,16 @@ def _simulate_and_write(
     physics_dir, t0 = work / "physics", time.perf_counter()
     physics_dir.mkdir(parents=True, exist_ok=True)
     (work / "shards").mkdir(exist_ok=True)
+    (work / "merges").mkdir(exist_ok=True)
     log = _AttemptLog(cfg, work)
-    timings = dict.fromkeys(("render_s", "write_s", "encode_cpu_s", "writer_cpu_s", "draw_cpu_s"), 0.0)
-    inflight: dict = {}  # future -> ("physics", first attempt, attempts) or ("shard", shard index, episodes)
-    next_shard, physics_s = 0, None
+    timings = dict.fromkeys(
+        ("render_s", "write_s", "encode_cpu_s", "writer_cpu_s", "draw_cpu_s", "merge_cpu_s"), 0.0
+    )
+    tree = merge_tree(-(-cfg.n_episodes // SHARD_EPISODES), MERGE_FAN_IN)
+    merges = [*tree.inner(), tree]  # each after the merges it joins
+    written: set[str] = set()  # names of the shards and merges that are done
+    inflight: dict = {}  # future -> (kind, index or merge, count) for "physics", "shard" and "merge"
+    next_shard, physics_end, shards_end = 0, None, None
     state.simulated, state.written = len(log.kept), 0
 
     def physics_wanted(speculative: bool = False) -> bool:
@@ -305,6 +328,13 @@ def _simulate_and_write(
         future = backend.submit(_physics_unit, (spec, block, str(physics_dir)))
         inflight[future] = ("physics", block[0], len(block))
 
+    def ready_merge() -> Merge | None:
+        """The first merge not yet submitted whose sources are all written (the root's: every shard)."""
+        for node in merges:
+            if all(source.name in written for source in node.sources):
+                return node
+        return None
+
     def ready_shard() -> list[int] | None:
         """The next shard's episodes once they are all known (the last shard's once physics is done)."""
         episodes = log.kept[next_shard * SHARD_EPISODES : (next_shard + 1) * SHARD_EPISODES]
@@ -312,18 +342,36 @@ def _simulate_and_write(
             return episodes
         return None
 
+    def submit_merge(node: Merge) -> None:
+        merges.remove(node)
+        sources = [str(_output_path(work, source)) for source in node.sources]
+        if node.root:
+            state.phase = "merge"
+            shards = [str(_output_path(work, shard)) for shard in node.shards()]
+            args = (cfg.to_dict(), str(work), sources, shards, log.rows, log.kept)
+            inflight[backend.submit(_root_merge_unit, args)] = ("merge", node, 0)
+        elif _output_path(work, node).exists():  # merged before an interruption
+            written.add(node.name)
+        else:
+            future = backend.submit(_merge_unit, (cfg.to_dict(), sources, str(_output_path(work, node))))
+            inflight[future] = ("merge", node, 0)
+
     # The simulate bar until the last needed attempt is logged (shards written meanwhile show in its
     # postfix), then the write bar: one bar at a time, so a log or a pipe gets plain lines.
     bars = contextlib.ExitStack()
     if log.complete:  # resumed after the physics
-        physics_s, state.phase = 0.0, "shards"
+        physics_end, state.phase = t0, "shards"
         bar = bars.enter_context(_bar(progress, cfg.n_episodes, f"write {cfg.task}"))
     else:
         simulate = _bar(progress, cfg.n_episodes, f"simulate {cfg.task}", initial=state.simulated)
         bar = bars.enter_context(simulate)
 
-    def count_written(n: int) -> None:
+    def count_written(shard: int, n: int) -> None:
+        nonlocal shards_end
+        written.add(Shard(shard).name)
         state.written += n
+        if state.written == cfg.n_episodes:
+            shards_end = time.perf_counter()
         if log.complete:
             bar.update(n)
         else:
@@ -334,9 +382,11 @@ def _simulate_and_write(
             while len(inflight) <= backend.workers:  # one unit queued ahead of the workers
                 if physics_wanted():
                     submit_physics()
+                elif (node := ready_merge()) is not None:
+                    submit_merge(node)
                 elif (episodes := ready_shard()) is not None:
                     if _shard_path(work, next_shard).exists():  # written before an interruption
-                        count_written(len(episodes))
+                        count_written(next_shard, len(episodes))
                     else:
                         future = backend.submit(_shard_unit, (cfg.to_dict(), next_shard, episodes, str(work)))
                         inflight[future] = ("shard", next_shard, len(episodes))
@@ -351,16 +401,19 @@ def _simulate_and_write(
             for future in done:
                 kind, index, n = inflight.pop(future)
                 result = future.result()
-                if kind == "shard":
+                if kind == "merge":
+                    timings["merge_cpu_s"] += result
+                    written.add(index.name)
+                elif kind == "shard":
                     for key, value in result.items():
                         timings[key] += value
-                    count_written(n)
+                    count_written(index, n)
                 elif not log.complete:
                     bar.update(log.add(index, result))
                     state.simulated = len(log.kept)
                     bar.set_postfix(attempted=len(log.rows), written=state.written)
                     if log.complete:
-                        physics_s, state.phase = time.perf_counter() - t0, "shards"
+                        physics_end, state.phase = time.perf_counter(), "shards"
                         bars.close()
                         write = _bar(progress, cfg.n_episodes, f"write {cfg.task}", initial=state.written)
                         bar = bars.enter_context(write)
@@ -369,7 +422,8 @@ def _simulate_and_write(
             f"only {len(log.kept)} of {len(log.rows)} attempts were flagged successes; "
             f"max_attempts={cfg.max_attempts} is too few for n_episodes={cfg.n_episodes}"
         )
-    return log.rows, log.kept, timings, physics_s if physics_s is not None else time.perf_counter() - t0
+    end = time.perf_counter()
+    return _Run(log.rows, log.kept, timings, physics_end or end, shards_end or physics_end or end)
 
 
 # --- shard phase --------------------------------------------------------------------------------------
@@ -586,10 +640,40 @@ def _claim_root(cfg: BuildConfig) -> None:
     (meta / Path(BUILD_CONFIG_FILE).name).write_text(json.dumps(payload, indent=2, sort_keys=True))
 
 
-def _merge_unit(cfg_dict: dict, work: str, n_shards: int, rows: list[dict], kept: list[int]) -> float:
-    """Merge the shards into ``.work/merged`` with the split and the attempts table (idempotent).
+def _output_path(work: Path, item: Shard | Merge) -> Path:
+    """Where a shard or a merge of the tree is written (the root's output is ``.work/merged``)."""
+    if isinstance(item, Shard):
+        return _shard_path(work, item.index)
+    return work / "merged" if item.root else work / "merges" / item.name
 
-    It runs on the backend, in a worker that has already loaded lerobot for its shards, so the
+
+def _merge_unit(cfg_dict: dict, sources: list[str], out: str) -> float:
+    """Merge ``sources`` into ``out``, a merge of the tree below the root (built as ``.tmp``, renamed).
+
+    Returns:
+        The CPU seconds it took (0 where an earlier run had merged).
+    """
+    from .dataset.writer import merge_datasets
+
+    cpu0, final = time.process_time(), Path(out)
+    if final.exists():
+        return 0.0
+    tmp = final.with_name(final.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    merge_datasets([Path(p) for p in sources], tmp, BuildConfig.from_dict(cfg_dict).repo_id)
+    if final.name == "level1_0000":
+        _fault("group")
+    os.replace(tmp, final)
+    return time.process_time() - cpu0
+
+
+def _root_merge_unit(
+    cfg_dict: dict, work: str, sources: list[str], shards: list[str], rows: list[dict], kept: list[int]
+) -> float:
+    """The root merge: ``sources`` into ``.work/merged``, with the split and the attempts table (idempotent).
+
+    Its statistics are aggregated from the ``shards``' own, as one merge of every shard would have
+    them. It runs on the backend, in a worker that has already loaded lerobot for its shards, so the
     main process never loads lerobot (about 5 CPU s and 0.7 GB) and the merge needs no pool of its own.
 
     Returns:
@@ -597,7 +681,7 @@ def _merge_unit(cfg_dict: dict, work: str, n_shards: int, rows: list[dict], kept
     """
     import pandas as pd
 
-    from .dataset.writer import merge_shards, split_ranges, write_splits
+    from .dataset.writer import merge_datasets, split_ranges, write_splits
 
     cpu0 = time.process_time()
     cfg, work = BuildConfig.from_dict(cfg_dict), Path(work)
@@ -605,8 +689,7 @@ def _merge_unit(cfg_dict: dict, work: str, n_shards: int, rows: list[dict], kept
         return 0.0
     merged = work / "merged"
     shutil.rmtree(merged, ignore_errors=True)
-    shards = [_shard_path(work, j) for j in range(n_shards)]
-    merge_shards(shards, merged, cfg.repo_id)
+    merge_datasets([Path(p) for p in sources], merged, cfg.repo_id, stats_from=[Path(p) for p in shards])
     _fault("merge")
     write_splits(merged, split_ranges(cfg.n_episodes, cfg.n_test))
     table = pd.DataFrame(rows)
@@ -731,13 +814,10 @@ def _build_locked(cfg: BuildConfig, root: Path, work: Path, progress: bool, stat
     spec = AttemptSpec(cfg.task, cfg.seed, cfg.perturbation, cfg.plan_from, cfg.flag_mode)
     with running(cfg.backend, cfg.workers, cfg.ray_address) as backend:
         t0 = time.perf_counter()
-        rows, kept, timings, physics_s = _simulate_and_write(cfg, spec, work, backend, progress, state)
-        t1, t2 = t0 + physics_s, time.perf_counter()
-        n_shards = -(-len(kept) // SHARD_EPISODES)
-        state.phase = "merge"
-        (merge_cpu,) = backend.map(_merge_unit, [(cfg.to_dict(), str(work), n_shards, rows, kept)])
+        run = _run_units(cfg, spec, work, backend, progress, state)
     _publish(root, work)
     t3 = time.perf_counter()
+    rows, kept, timings = run.rows, run.kept, run.timings
     summary = summarize(rows, cfg.task)
     kept_physics = sum(r["physics_s"] for r in rows if r["robot_flag"])
     summary.update(
@@ -748,7 +828,12 @@ def _build_locked(cfg: BuildConfig, root: Path, work: Path, progress: bool, stat
         splits={"train": cfg.n_episodes - cfg.n_test, "test": cfg.n_test},
         # physics: until the last kept attempt was logged; shards: from then until the last shard was
         # written (shards start as soon as their episodes are known, while physics still runs).
-        wall_s={"physics": t1 - t0, "shards": t2 - t1, "merge": t3 - t2},
+        # merge: from then until the root merge was published (the merges below it ran meanwhile).
+        wall_s={
+            "physics": run.physics_end - t0,
+            "shards": run.shards_end - run.physics_end,
+            "merge": t3 - run.shards_end,
+        },
         per_kept_episode_cpu_s={
             "physics_all_attempts": sum(r["physics_s"] for r in rows) / len(kept),
             "physics_kept_only": kept_physics / len(kept),
@@ -761,7 +846,7 @@ def _build_locked(cfg: BuildConfig, root: Path, work: Path, progress: bool, stat
             "draw": timings["draw_cpu_s"],
             "encode": timings["encode_cpu_s"],
             "lerobot_writer": timings["writer_cpu_s"],
-            "merge": merge_cpu,
+            "merge": timings["merge_cpu_s"],
         },
     )
     return summary

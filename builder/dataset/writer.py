@@ -8,7 +8,9 @@ they go to the attempts table beside the data.
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
 import json
 import logging
 from collections.abc import Iterable
@@ -188,27 +190,45 @@ def add_episode(dataset, record, frames: Iterable[np.ndarray], task: str, flag: 
     dataset.save_episode()
 
 
-def merge_shards(shard_roots: list[Path], out_root: Path, repo_id: str) -> None:
-    """Merge shard datasets, in order, into one dataset at ``out_root`` with lerobot's aggregator.
+def merge_datasets(
+    sources: list[Path], out_root: Path, repo_id: str, stats_from: list[Path] | None = None
+) -> None:
+    """Merge datasets, in order, into one dataset at ``out_root`` with lerobot's aggregator.
 
-    Each shard's video and data file is copied as a file of its own (one per ``SHARD_EPISODES``
+    Each source's video and data files are copied as files of their own (one per ``SHARD_EPISODES``
     episodes, about 10 MB of 480x640 video) rather than packed into files of up to 200 MB: lerobot
     packs by re-muxing the growing destination file with each new shard (and re-writing the growing
     parquet file), so packing costs grow with the square of the shard count. Merging 20 shards took
     31.0 s packed and 6.9 s copied on the 2-core dev machine, and the packed merge of a 500-episode
     build (50 shards) took 91 s. The episodes, frames and metadata are the same either way; only the
-    file layout differs.
+    file layout differs. A source may itself be a merge (the merge tree, :mod:`builder.merge_tree`).
+
+    Args:
+        sources: Dataset roots, in episode order.
+        out_root: Where the merged dataset goes (must not exist).
+        repo_id: The merged dataset's repo id.
+        stats_from: The datasets whose statistics the merged ones are aggregated from, in order (the
+            sources by default). A merge of merges gives the shards here, so that its statistics are
+            aggregated once from the shards', as a single merge of every shard aggregates them, and
+            not from aggregates of aggregates, which differ in the last bits.
     """
     from lerobot.datasets.aggregate import aggregate_datasets
+    from lerobot.datasets.compute_stats import aggregate_stats
+    from lerobot.datasets.io_utils import load_stats, write_stats
 
-    aggregate_datasets(
-        repo_ids=[f"{repo_id}_shard{i}" for i in range(len(shard_roots))],
-        aggr_repo_id=repo_id,
-        roots=list(shard_roots),
-        aggr_root=out_root,
-        concatenate_videos=False,
-        concatenate_data=False,
-    )
+    # The aggregator draws two progress bars per merge; a merge runs in a worker while the build's own
+    # bar is on the terminal, and would cut through it. Errors still raise, and logging keeps its stream.
+    with contextlib.redirect_stderr(io.StringIO()):
+        aggregate_datasets(
+            repo_ids=[f"{repo_id}_part{i}" for i in range(len(sources))],
+            aggr_repo_id=repo_id,
+            roots=list(sources),
+            aggr_root=out_root,
+            concatenate_videos=False,
+            concatenate_data=False,
+        )
+    if stats_from is not None:
+        write_stats(aggregate_stats([load_stats(root) for root in stats_from]), out_root)
     # Where lerobot concatenates videos, it does so in a NamedTemporaryFile (mode 0600) and moves it
     # into place, so the merged videos would be readable by their owner only; give every file the mode
     # any file written here gets, so a shared filesystem or another user can read them.

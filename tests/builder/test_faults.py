@@ -1,7 +1,8 @@
-"""Fault injection on real tiny builds: kill -9 at five points, Ctrl-C, SIGTERM, two builds, a full disk.
+"""Fault injection on real tiny builds: kill -9 at six points, Ctrl-C, SIGTERM, two builds, a full disk.
 
 Each build runs as its own process group (``start_new_session``), as a command in a terminal does, and
-is 4 episodes at 32x48 in shards of 2, so the merge joins two shards. A kill is real: with
+is 4 episodes at 32x48 in shards of 1 merged in pairs, so the merge tree has two merges of two shards
+below its root. A kill is real: with
 ``SILENTFAIL_FAULT_AT=<point>`` the process that reaches the point sends SIGKILL to its whole group
 (see ``builder.build.FAULT_POINTS``). Every interrupted build is resumed with the same command and
 compared with one uninterrupted build: data parquet contents, video bytes, and every meta file.
@@ -27,10 +28,11 @@ from builder.lock import LOCK_FILE, RootLockedError, check_unlocked
 
 pytestmark = pytest.mark.slow
 
-# The CLI, with shards of 2 episodes so that 4 episodes make two shards and a real merge. Only the main
-# process reads SHARD_EPISODES (it hands each shard unit its list of episodes).
+# The CLI, with shards of 1 episode merged in pairs, so that 4 episodes make four shards, two merges and
+# a root merge of the two. Only the main process reads SHARD_EPISODES and MERGE_FAN_IN (it hands each
+# unit its episodes or its sources).
 _RUNNER = (
-    "import sys, builder.build as b; b.SHARD_EPISODES = 2; "
+    "import sys, builder.build as b; b.SHARD_EPISODES = 1; b.MERGE_FAN_IN = 2; "
     "from builder.cli import main; sys.exit(main(sys.argv[1:]))"
 )
 _ARGS = ["--task", "transfer", "--episodes", "4", "--seed", "0", "--image-size", "32x48", "--workers", "2"]
@@ -125,9 +127,10 @@ def _snapshot(root: Path) -> dict:
             snap[rel] = json.loads(path.read_text())
         else:
             snap[rel] = path.read_bytes()
-    record = snap["meta/silentfail_build.json"]["config"]
-    for key in ("root", "workers"):
-        record.pop(key)
+    if "meta/silentfail_build.json" in snap:  # a build's root, not a bare merge
+        record = snap["meta/silentfail_build.json"]["config"]
+        for key in ("root", "workers"):
+            record.pop(key)
     return snap
 
 
@@ -165,6 +168,10 @@ _EVIDENCE = {
     "rename": lambda w: (
         (w / "shards" / "shard_0000.tmp" / "meta" / "info.json").is_file()
         and not (w / "shards" / "shard_0000").exists()
+    ),
+    "group": lambda w: (
+        (w / "merges" / "level1_0000.tmp" / "meta" / "info.json").is_file()
+        and not (w / "merges" / "level1_0000").exists()
     ),
     "merge": lambda w: (
         (w / "merged" / "data").is_dir()

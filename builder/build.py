@@ -286,15 +286,14 @@ def _run_units(
 ) -> _Run:
     """Simulate attempts until ``n_episodes`` are flagged, write each shard and merge as soon as it can.
 
-    One queue of units for the backend, chosen in this order whenever a worker is about to be free
-    (about one unit per worker is queued ahead): physics blocks while more flagged attempts are
-    needed; a merge of the tree (:mod:`builder.merge_tree`) whose sources are all written; the next
-    shard whose episodes are all known; speculative physics for a worker that would otherwise idle. A
-    worker that finds no physics left writes a shard instead of waiting for the other workers' last
-    blocks, and most of the merging is done while shards are still being written, so after the last
-    shard only the root merge, of at most ``MERGE_FAN_IN`` sources, is left. No more attempts are
-    submitted than the flag rate so far says are needed (an attempt simulated past the last kept one
-    is lost work).
+    One queue of units for the backend, each chosen when a worker is free (one physics block is
+    queued ahead), in this order: physics blocks while more flagged attempts are needed; a merge of
+    the tree (:mod:`builder.merge_tree`) whose sources are all written; the next shard whose episodes
+    are all known; speculative physics for a worker that would otherwise idle. A worker that finds no
+    physics left writes a shard instead of waiting for the other workers' last blocks, and most of the
+    merging is done while shards are still being written, so after the last shard only the root merge,
+    of at most ``MERGE_FAN_IN`` sources, is left. No more attempts are submitted than the flag rate so
+    far says are needed (an attempt simulated past the last kept one is lost work).
 
     Raises:
         RuntimeError: If ``max_attempts`` attempts yield too few flagged ones.
@@ -379,7 +378,10 @@ def _run_units(
 
     with bars:
         while True:
-            while len(inflight) <= backend.workers:  # one unit queued ahead of the workers
+            # A unit is chosen when a worker is free, except that one needed physics block is queued
+            # ahead of the workers: blocks are short, and a worker finishing one takes the next without
+            # a round trip. A shard queued ahead would be taken before a merge that became ready after it.
+            while len(inflight) < backend.workers or (len(inflight) == backend.workers and physics_wanted()):
                 if physics_wanted():
                     submit_physics()
                 elif (node := ready_merge()) is not None:

@@ -28,6 +28,10 @@ class Shard:
         """The shard's directory name under ``.work/shards``."""
         return f"shard_{self.index:04d}"
 
+    def shards(self) -> list[Shard]:
+        """The shard itself, so that a shard and a merge answer the same question."""
+        return [self]
+
 
 @dataclass(frozen=True)
 class Merge:
@@ -54,7 +58,7 @@ class Merge:
         """Every shard under this merge, in episode order."""
         out: list[Shard] = []
         for source in self.sources:
-            out.extend([source] if isinstance(source, Shard) else source.shards())
+            out.extend(source.shards())
         return out
 
     def inner(self) -> list[Merge]:

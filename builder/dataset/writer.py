@@ -227,7 +227,7 @@ def merge_datasets(
             concatenate_videos=False,
             concatenate_data=False,
         )
-    if stats_from is not None:
+    if stats_from is not None and list(stats_from) != list(sources):  # else the aggregator's are these
         write_stats(aggregate_stats([load_stats(root) for root in stats_from]), out_root)
     # Where lerobot concatenates videos, it does so in a NamedTemporaryFile (mode 0600) and moves it
     # into place, so the merged videos would be readable by their owner only; give every file the mode

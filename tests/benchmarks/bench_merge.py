@@ -64,7 +64,7 @@ def path_to_last_shard(root) -> list:
     path, node = [], root
     while isinstance(node, Merge):
         path.append(node)
-        node = next(s for s in node.sources if last in ([s] if not isinstance(s, Merge) else s.shards()))
+        node = next(s for s in node.sources if last in s.shards())
     return path
 
 

@@ -30,7 +30,69 @@ def _call(job):
     return fn(*args)
 
 
-def _init_worker(parent_pid: int) -> None:
+def core_groups(cpus: Sequence[int], workers: int) -> list[list[int]] | None:
+    """Split ``cpus`` into ``workers`` groups of consecutive CPUs, as even as they can be; None if fewer CPUs.
+
+    Each worker of a local pool is held to its own group (:class:`_Pinning`). A worker draws with
+    Mesa's rasterizer threads and encodes in a thread of its own, so two workers on two cores run six
+    or more threads that the scheduler moves between the cores, and each move starts on a cold cache.
+    Held to one core each, two processes drawing and encoding 2 x 400 frames at 480x640 at once took
+    3 to 9 % less wall and CPU time than free ones, in five alternated pairs on the 2-core dev machine
+    (``tests/benchmarks/bench_pinning.py``). Once a worker has nothing left to do, the others are let
+    go (:meth:`LocalBackend.unpin`), since a worker held to one core cannot draw on an idle one. With
+    more workers than CPUs no split exists, and the workers are left to the scheduler.
+    """
+    cpus = sorted(cpus)
+    if workers < 1 or workers > len(cpus):
+        return None
+    size, extra = divmod(len(cpus), workers)
+    groups, start = [], 0
+    for k in range(workers):
+        end = start + size + (k < extra)
+        groups.append(cpus[start:end])
+        start = end
+    return groups
+
+
+class _Pinning:
+    """What the workers of one pool share to hold each to its own CPUs, and to let them all go at the end.
+
+    Attributes:
+        cpus: Every CPU the pool's process may run on.
+        groups: One group of ``cpus`` per worker (:func:`core_groups`).
+        started: How many workers have taken a group so far.
+        released: Set by :meth:`LocalBackend.unpin`; every worker's threads may then use all of ``cpus``.
+    """
+
+    def __init__(self, context, cpus: list[int], groups: list[list[int]]):
+        self.cpus, self.groups = cpus, groups
+        self.started = context.Value("i", 0)
+        self.released = context.Event()
+
+    def hold(self) -> None:
+        """Hold this worker to the next group, in the order the workers start, until ``released``.
+
+        A worker started to replace one that died takes the group after the last, which another worker
+        may hold: two workers then share a group, which costs speed only.
+        """
+        with self.started.get_lock():
+            k = self.started.value
+            self.started.value += 1
+        os.sched_setaffinity(0, self.groups[k % len(self.groups)])
+        threading.Thread(target=self._let_go_when_released, daemon=True).start()
+
+    def _let_go_when_released(self) -> None:
+        self.released.wait()
+        # Every thread of this process (an affinity is a thread's own): the thread that draws and
+        # encodes, and the threads Mesa and the encoder started from it. Twice, for a thread started
+        # while the first pass ran by a thread the pass had not reached yet.
+        for _ in range(2):
+            for tid in os.listdir("/proc/self/task"):
+                with contextlib.suppress(ProcessLookupError):  # a thread that has ended since
+                    os.sched_setaffinity(int(tid), self.cpus)
+
+
+def _init_worker(parent_pid: int, pinning: _Pinning | None = None) -> None:
     """Set up a pool worker: the main process alone handles Ctrl-C and SIGTERM, and a worker dies with it.
 
     Ctrl-C in a terminal sends SIGINT to the whole process group, and ``kill -TERM -PGID`` SIGTERM; the
@@ -54,6 +116,8 @@ def _init_worker(parent_pid: int) -> None:
         ctypes.CDLL(None).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
         if os.getppid() != parent_pid:  # the main process died before prctl took effect
             os._exit(1)
+        if pinning is not None:  # before any unit runs, so every thread a unit starts inherits it
+            pinning.hold()
 
 
 class _PoolWorker(SpawnProcess):
@@ -159,23 +223,34 @@ def _stop_signals_deferred() -> Iterator[None]:
             signal.raise_signal(caught[0])
 
 
+def _can_pin() -> bool:
+    return sys.platform.startswith("linux") and hasattr(os, "sched_setaffinity")
+
+
 class LocalBackend:
     """A pool of ``workers`` processes, started with ``spawn`` so no OpenGL or thread state is forked."""
 
-    def __init__(self, workers: int):
+    def __init__(self, workers: int, pin: bool = True):
         """Start the pool (one process runs units inline, without a pool).
+
+        Args:
+            workers: Worker processes.
+            pin: Hold each worker to its own share of this process's CPUs (:func:`core_groups`; Linux).
 
         A stop signal that lands while the pool starts is handled once it stands, and the pool is
         then terminated before the handler's exception goes on (see :func:`_stop_signals_deferred`).
         """
         self.workers = workers
         self._pool = None
+        self._pinning = None
         if workers > 1:
+            context = multiprocessing.get_context("spawn")
+            if pin and _can_pin() and (groups := core_groups(os.sched_getaffinity(0), workers)) is not None:
+                self._pinning = _Pinning(context, sorted(os.sched_getaffinity(0)), groups)
+            init_args = (os.getpid(), self._pinning)
             try:
                 with _stop_signals_deferred():
-                    self._pool = _Pool(
-                        workers, _init_worker, (os.getpid(),), context=multiprocessing.get_context("spawn")
-                    )
+                    self._pool = _Pool(workers, _init_worker, init_args, context=context)
             except BaseException:
                 self.close(abort=True)
                 raise
@@ -203,6 +278,14 @@ class LocalBackend:
             _call, ((fn, args),), callback=future.set_result, error_callback=future.set_exception
         )
         return future
+
+    def unpin(self) -> None:
+        """Let every worker's threads run on any CPU from now on: some worker has nothing left to do.
+
+        Held to its own core, a worker drawing the last shard would leave the idle worker's core unused.
+        """
+        if self._pinning is not None:
+            self._pinning.released.set()
 
     def close(self, abort: bool = False) -> None:
         """Let the workers exit once their units are done, or kill them at once if ``abort``.
@@ -271,6 +354,9 @@ class RayBackend:
         """Submit ``fn(*args)`` as a task; a future of its result (Ray's own, from ``ObjectRef.future``)."""
         return self._remote(fn).remote(*args).future()
 
+    def unpin(self) -> None:
+        """Nothing: Ray places its tasks' processes itself."""
+
     def _remote(self, fn: Callable):
         # One remote function per unit function: Ray exports a function to the cluster once per wrapper.
         if fn not in self._remotes:
@@ -287,15 +373,15 @@ class RayBackend:
             self._ray.shutdown()
 
 
-def make_backend(kind: str, workers: int, address: str = ""):
-    """The backend named ``kind`` (``"local"`` or ``"ray"``)."""
+def make_backend(kind: str, workers: int, address: str = "", pin: bool = True):
+    """The backend named ``kind`` (``"local"`` or ``"ray"``); ``pin`` is the local one's (LocalBackend)."""
     if kind == "ray":
         return RayBackend(address)
-    return LocalBackend(workers)
+    return LocalBackend(workers, pin)
 
 
 @contextmanager
-def running(kind: str, workers: int, address: str = "") -> Iterator:
+def running(kind: str, workers: int, address: str = "", pin: bool = True) -> Iterator:
     """``make_backend(...)`` for a ``with`` block: closed at its end, aborted if it raises.
 
     A local backend is made with the stop signals deferred until ``backend`` is set, so a signal that
@@ -305,7 +391,7 @@ def running(kind: str, workers: int, address: str = "") -> Iterator:
     backend = None
     try:
         with _stop_signals_deferred() if kind == "local" else contextlib.nullcontext():
-            backend = make_backend(kind, workers, address)
+            backend = make_backend(kind, workers, address, pin)
         yield backend
     except BaseException:
         if backend is not None:

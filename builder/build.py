@@ -399,6 +399,9 @@ def _run_units(
                     break
             if not inflight:
                 break
+            every_shard_submitted = next_shard * SHARD_EPISODES >= cfg.n_episodes
+            if len(inflight) < backend.workers and log.complete and every_shard_submitted:
+                backend.unpin()  # the tail: a worker is idle for good, and the others may use its core
             done, _ = concurrent.futures.wait(inflight, return_when=concurrent.futures.FIRST_COMPLETED)
             for future in done:
                 kind, index, n = inflight.pop(future)
@@ -814,7 +817,7 @@ def _build(cfg: BuildConfig, progress: bool, state: _Progress) -> dict:
 def _build_locked(cfg: BuildConfig, root: Path, work: Path, progress: bool, state: _Progress) -> dict:
     """The phases of :func:`build`, run while the lock is held."""
     spec = AttemptSpec(cfg.task, cfg.seed, cfg.perturbation, cfg.plan_from, cfg.flag_mode)
-    with running(cfg.backend, cfg.workers, cfg.ray_address) as backend:
+    with running(cfg.backend, cfg.workers, cfg.ray_address, cfg.pin_workers) as backend:
         t0 = time.perf_counter()
         run = _run_units(cfg, spec, work, backend, progress, state)
     _publish(root, work)

@@ -135,6 +135,7 @@ def _run_build(args) -> int:
         vcodec=args.vcodec,
         backend=args.backend,
         ray_address=args.address or "",
+        pin_workers=not args.no_pin_workers,
     )
     summary = build(cfg)
     print(json.dumps(summary))
@@ -189,6 +190,11 @@ def make_parser() -> argparse.ArgumentParser:
     bld.add_argument("--vcodec", default="h264", help="h264 (default), hevc or libsvtav1")
     bld.add_argument("--backend", choices=("local", "ray"), default="local")
     bld.add_argument("--address", default=None, help="Ray cluster address (backend ray)")
+    bld.add_argument(
+        "--no-pin-workers",
+        action="store_true",
+        help="leave local workers to the scheduler instead of holding each to its own CPUs",
+    )
     bld.set_defaults(func=_run_build)
 
     rep = sub.add_parser("reproduce", help="the main job: build both tasks, evaluate them, write their cards")

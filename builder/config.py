@@ -150,6 +150,7 @@ class BuildConfig:
         repo_id: LeRobot repo id recorded in the dataset's metadata.
         backend: ``"local"`` (process pool) or ``"ray"``.
         ray_address: Ray cluster address for the ray backend (empty: start or join a local one).
+        pin_workers: Hold each local worker to its own share of the CPUs (``builder.backends.core_groups``).
     """
 
     task: str
@@ -166,6 +167,7 @@ class BuildConfig:
     repo_id: str = ""
     backend: str = "local"
     ray_address: str = ""
+    pin_workers: bool = True
 
     def __post_init__(self):
         """Validate and fill defaults."""
@@ -197,6 +199,8 @@ class BuildConfig:
             raise ValueError(f"backend must be 'local' or 'ray', got {self.backend!r}")
         if self.ray_address and self.backend != "ray":
             raise ValueError(f"ray_address is for backend 'ray', got it with backend {self.backend!r}")
+        if not isinstance(self.pin_workers, bool):
+            raise ValueError(f"pin_workers must be true or false, got {self.pin_workers!r}")
         if not str(self.root):
             raise ValueError("root must be a directory path, got ''")
         object.__setattr__(self, "root", str(Path(self.root).expanduser().absolute()))
@@ -209,12 +213,12 @@ class BuildConfig:
     def data_fingerprint(self) -> dict:
         """The fields that determine the data; a resumed build must match them exactly.
 
-        Workers, backend and address change only how fast the data is made, not what it is; nor does
-        ``max_attempts``, which only decides when a build gives up, so a build that gave up resumes with
-        a larger one.
+        Workers, their pinning, backend and address change only how fast the data is made, not what it
+        is; nor does ``max_attempts``, which only decides when a build gives up, so a build that gave up
+        resumes with a larger one.
         """
         d = self.to_dict()
-        for key in ("workers", "backend", "ray_address", "root", "max_attempts"):
+        for key in ("workers", "pin_workers", "backend", "ray_address", "root", "max_attempts"):
             d.pop(key)
         return d
 

@@ -40,7 +40,7 @@ logger = logging.getLogger(__name__)
 
 # Build-record config keys not copied into a public dataset: the seed (rerunning the build with it
 # recomputes every label), and machine-local settings.
-PRIVATE_CONFIG_KEYS = ("seed", "root", "ray_address", "backend", "workers")
+PRIVATE_CONFIG_KEYS = ("seed", "root", "ray_address", "backend", "workers", "pin_workers")
 # Columns and file names that must not appear anywhere in a public test dataset.
 LABEL_WORDS = ("gt_success", "failure_mode", "gt_criteria_met", "outcome_", "attempt")
 # The Hub's size buckets by frame count (upper bound exclusive), as its dataset cards spell them.

@@ -293,13 +293,16 @@ def test_a_damaged_build_record_is_refused_untouched(tmp_path):
 
 
 def test_config_checks_counts_and_ids():
-    """max_attempts below n_episodes and a repo id that is not USER/NAME are refused by the config itself;
-    max_attempts does not enter the fingerprint, so a build that gave up resumes with a larger one."""
+    """max_attempts below n_episodes, a repo id that is not USER/NAME and a pin_workers that is not a bool
+    are refused by the config itself; max_attempts does not enter the fingerprint, so a build that gave up
+    resumes with a larger one, nor does pinning, which changes only the speed."""
     with pytest.raises(ValueError, match=r"max_attempts must be >= n_episodes \(5\), got 3"):
         BuildConfig(task="transfer", root="/tmp/x", n_episodes=5, max_attempts=3)
     with pytest.raises(ValueError, match="repo_id must look like USER/NAME"):
         BuildConfig(task="transfer", root="/tmp/x", repo_id="no slash")
-    a = BuildConfig(task="transfer", root="/tmp/x", n_episodes=5, max_attempts=10)
+    with pytest.raises(ValueError, match="pin_workers must be true or false, got 'no'"):
+        BuildConfig(task="transfer", root="/tmp/x", pin_workers="no")
+    a = BuildConfig(task="transfer", root="/tmp/x", n_episodes=5, max_attempts=10, pin_workers=False)
     assert (
         a.data_fingerprint() == BuildConfig(task="transfer", root="/tmp/y", n_episodes=5).data_fingerprint()
     )

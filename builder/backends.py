@@ -38,9 +38,10 @@ def core_groups(cpus: Sequence[int], workers: int) -> list[list[int]] | None:
     or more threads that the scheduler moves between the cores, and each move starts on a cold cache.
     Held to one core each, two processes drawing and encoding 2 x 400 frames at 480x640 at once took
     0.957 of the wall time of free ones, mean of four alternated pairs (0.91 to 1.01), on the 2-core
-    dev machine (``python tests/benchmarks/bench_pinning.py --pairs 4``, 2026-12-17). Once a worker has nothing left to do, the others are let
-    go (:meth:`LocalBackend.unpin`), since a worker held to one core cannot draw on an idle one. With
-    more workers than CPUs no split exists, and the workers are left to the scheduler.
+    dev machine (``python tests/benchmarks/bench_pinning.py --pairs 4``, 2026-12-17). Once a worker
+    has nothing left to do, the others are let go (:meth:`LocalBackend.unpin`), since a worker held to
+    one core cannot draw on an idle one. With more workers than CPUs no split exists, and the workers
+    are left to the scheduler.
     """
     cpus = sorted(cpus)
     if workers < 1 or workers > len(cpus):

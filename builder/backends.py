@@ -59,14 +59,15 @@ class _Pinning:
     """What the workers of one pool share to hold each to its own CPUs, and to let them all go at the end.
 
     Attributes:
-        cpus: Every CPU the pool's process may run on.
-        groups: One group of ``cpus`` per worker (:func:`core_groups`).
+        groups: One group of CPUs per worker (:func:`core_groups`), together every CPU of the pool.
+        cpus: Every CPU of the groups, the pool's process's own.
         started: How many workers have taken a group so far.
         released: Set by :meth:`LocalBackend.unpin`; every worker's threads may then use all of ``cpus``.
     """
 
-    def __init__(self, context, cpus: list[int], groups: list[list[int]]):
-        self.cpus, self.groups = cpus, groups
+    def __init__(self, context, groups: list[list[int]]):
+        self.groups = groups
+        self.cpus = [cpu for group in groups for cpu in group]
         self.started = context.Value("i", 0)
         self.released = context.Event()
 
@@ -247,7 +248,7 @@ class LocalBackend:
         if workers > 1:
             context = multiprocessing.get_context("spawn")
             if pin and _can_pin() and (groups := core_groups(os.sched_getaffinity(0), workers)) is not None:
-                self._pinning = _Pinning(context, sorted(os.sched_getaffinity(0)), groups)
+                self._pinning = _Pinning(context, groups)
             init_args = (os.getpid(), self._pinning)
             try:
                 with _stop_signals_deferred():

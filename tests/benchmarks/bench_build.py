@@ -281,6 +281,35 @@ def measure_floor_on(root: Path, args, image_size: tuple[int, int], tmp: Path) -
     return measure_floor(root, args.floor_episodes, image_size, tmp)  # capped at the build's episodes
 
 
+def run_together(cmds: list[list[str]]) -> list[dict]:
+    """Run ``cmds`` at once, their timed work started together; each one's result, in order.
+
+    Each process prints ``ready`` once it has warmed up, waits for a line on its stdin, does its timed
+    work and prints its result as one JSON line. Processes still running when one fails are killed.
+
+    Raises:
+        RuntimeError: If a process ends before its timed work, or exits with a non-zero status.
+    """
+    procs = [subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True) for cmd in cmds]
+    try:
+        for proc in procs:
+            if proc.stdout.readline().strip() != "ready":
+                raise RuntimeError("a benchmark process ended before its timed work")
+        for proc in procs:
+            proc.stdin.write("go\n")
+            proc.stdin.flush()
+        results = [json.loads(proc.stdout.readline()) for proc in procs]
+        for proc in procs:
+            if proc.wait() != 0:
+                raise RuntimeError(f"a benchmark process failed (exit status {proc.returncode})")
+    finally:
+        for proc in procs:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    return results
+
+
 _BUSY_FLOOR_WORKER = """
 import json, sys
 from pathlib import Path
@@ -311,29 +340,13 @@ def measure_busy_floor(root: Path, args, image_size: tuple[int, int], tmp: Path,
     """
     print(f"measuring the floor on {cores} cores at once on {root.name} ...", file=sys.stderr, flush=True)
     height, width = image_size
-    procs = []
+    cmds = []
     for i in range(cores):
         work = tmp / f"busy_floor_{i}"
         work.mkdir(parents=True, exist_ok=True)
         cmd = [sys.executable, "-c", _BUSY_FLOOR_WORKER, str(Path(__file__).parent), str(root)]
-        cmd += [str(args.floor_episodes), str(height), str(width), str(work)]
-        procs.append(subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True))
-    try:
-        for proc in procs:
-            if proc.stdout.readline().strip() != "ready":
-                raise RuntimeError("a busy-floor process ended before its timed work")
-        for proc in procs:
-            proc.stdin.write("go\n")
-            proc.stdin.flush()
-        floors = [json.loads(proc.stdout.readline()) for proc in procs]
-        for proc in procs:
-            if proc.wait() != 0:
-                raise RuntimeError(f"a busy-floor process failed (exit status {proc.returncode})")
-    finally:
-        for proc in procs:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+        cmds.append(cmd + [str(args.floor_episodes), str(height), str(width), str(work)])
+    floors = run_together(cmds)
     return mean_floor(floors)
 
 

@@ -21,7 +21,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import subprocess
 import sys
 import tempfile
 import time
@@ -30,63 +29,55 @@ from pathlib import Path
 import numpy as np
 
 
-def work(index: int, pin: list[int] | None, size: tuple[int, int], episodes: int, go: Path) -> dict:
-    """One process's share: attempt ``index`` simulated, then drawn and encoded ``episodes`` times."""
+def work(index: int, pin: list[int] | None, size: tuple[int, int], episodes: int) -> dict:
+    """One process's share: attempt ``index`` simulated, then drawn and encoded ``episodes`` times.
+
+    Timed from the line on stdin that :func:`bench_build.run_together` sends once every process is ready.
+    """
     if pin is not None:
         os.sched_setaffinity(0, pin)  # before Mesa and the encoder start their threads
-    from builder.attempts import AttemptSpec, worker_simulator
+    from bench_build import attempt_setup
+
+    from builder.attempts import worker_simulator
     from builder.config import BuildConfig
     from builder.constants import FPS, IMAGE_KEY
     from builder.dataset.video import EpisodeVideoEncoder, encoder_cpu_seconds
     from builder.dataset.writer import ENCODER_THREADS, encoder_config
     from builder.sim.render import top_camera
 
-    cfg = BuildConfig(task="transfer", root=tempfile.mkdtemp())
-    spec = AttemptSpec(cfg.task, cfg.seed, cfg.perturbation, cfg.plan_from, cfg.flag_mode)
-    sim = worker_simulator(cfg.task)
-    record = sim.run(spec.setup(index))
-    encoder = EpisodeVideoEncoder(FPS, encoder_config(cfg.vcodec), threads=ENCODER_THREADS)
-    with tempfile.TemporaryDirectory() as tmp, top_camera(sim.joint_model, *size) as draw:
-        draw(record.qpos[0])
-        (go.parent / f"ready_{index}").touch()
-        while not go.exists():
-            time.sleep(0.005)
-        wall0, cpu0, encode0 = time.perf_counter(), time.process_time(), encoder_cpu_seconds()
-        for _ in range(episodes):
-            encoder.start_episode([IMAGE_KEY], Path(tmp))
-            for q in record.qpos:
-                encoder.feed_frame(IMAGE_KEY, draw(q))
-            encoder.finish_episode()
-        wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
-        encode = encoder_cpu_seconds() - encode0
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg = BuildConfig(task="transfer", root=str(Path(tmp) / "unused"))  # nothing is built there
+        sim = worker_simulator(cfg.task)
+        record = sim.run(attempt_setup(cfg, index))
+        encoder = EpisodeVideoEncoder(FPS, encoder_config(cfg.vcodec), threads=ENCODER_THREADS)
+        with top_camera(sim.joint_model, *size) as draw:
+            draw(record.qpos[0])
+            print("ready", flush=True)
+            sys.stdin.readline()
+            wall0, cpu0, encode0 = time.perf_counter(), time.process_time(), encoder_cpu_seconds()
+            for _ in range(episodes):
+                encoder.start_episode([IMAGE_KEY], Path(tmp))
+                for q in record.qpos:
+                    encoder.feed_frame(IMAGE_KEY, draw(q))
+                encoder.finish_episode()
+            wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
+            encode = encoder_cpu_seconds() - encode0
     return {"wall_s": wall, "cpu_s": cpu, "encode_cpu_s": encode, "cpus": sorted(os.sched_getaffinity(0))}
 
 
 def run_round(pinned: bool, size: tuple[int, int], episodes: int) -> dict:
-    """One process per CPU of this process, started together; their mean wall and CPU seconds."""
+    """One process per CPU of this process, their timed work started together; their mean seconds."""
+    from bench_build import run_together
+
     from builder.backends import core_groups
 
     cpus = sorted(os.sched_getaffinity(0))
     groups = core_groups(cpus, len(cpus)) if pinned else [None] * len(cpus)
-    with tempfile.TemporaryDirectory() as tmp:
-        go = Path(tmp) / "go"
-        procs = []
-        for i, group in enumerate(groups):
-            arg = json.dumps({"index": i, "pin": group, "size": size, "episodes": episodes, "go": str(go)})
-            procs.append(
-                subprocess.Popen([sys.executable, __file__, "--work", arg], stdout=subprocess.PIPE, text=True)
-            )
-        while not all((Path(tmp) / f"ready_{i}").exists() for i in range(len(procs))):
-            if any(p.poll() not in (None, 0) for p in procs):
-                raise RuntimeError("a benchmark process failed before its timed work")
-            time.sleep(0.01)
-        go.touch()
-        results = []
-        for p in procs:
-            out, _ = p.communicate()
-            if p.returncode != 0:
-                raise RuntimeError(f"a benchmark process failed (exit status {p.returncode})")
-            results.append(json.loads(out.strip().splitlines()[-1]))
+    cmds = []
+    for i, group in enumerate(groups):
+        arg = json.dumps({"index": i, "pin": group, "size": size, "episodes": episodes})
+        cmds.append([sys.executable, __file__, "--work", arg])
+    results = run_together(cmds)
     mean = {k: float(np.mean([r[k] for r in results])) for k in ("wall_s", "cpu_s", "encode_cpu_s")}
     return {"pinned": pinned, **mean, "processes": results}
 
@@ -100,11 +91,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.work:
         spec = json.loads(args.work)
-        print(
-            json.dumps(
-                work(spec["index"], spec["pin"], tuple(spec["size"]), spec["episodes"], Path(spec["go"]))
-            )
-        )
+        result = work(spec["index"], spec["pin"], tuple(spec["size"]), spec["episodes"])
+        print(json.dumps(result), flush=True)
         return 0
     if len(os.sched_getaffinity(0)) < 2:
         print("bench_pinning: needs at least 2 CPUs", file=sys.stderr)

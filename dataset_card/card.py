@@ -345,7 +345,7 @@ def gather(root: str | Path, results: str | Path | None = None, repo_id: str = "
     episode_files = sorted(root.glob(schema.EPISODES_GLOB))
     if not episode_files:
         raise FileNotFoundError(f"{root / 'meta' / 'episodes'} holds no {schema.EPISODES_GLOB} files")
-    episodes = pd.concat(pd.read_parquet(p, columns=["length"]) for p in episode_files)
+    episodes = pd.concat(schema.read_parquet(p, ["length"]) for p in episode_files)
     lengths = sorted(set(episodes["length"].astype(int)))
     attempts_path = root / schema.ATTEMPTS_FILE
     composition, observed, attempts = None, [], None

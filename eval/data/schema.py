@@ -72,6 +72,24 @@ def _json(path: Path, what: str) -> dict:
     return value
 
 
+def read_parquet(path: str | Path, columns=None):
+    """A parquet file as a DataFrame, read by pyarrow from its path.
+
+    Not ``pandas.read_parquet``: for a local path pandas hands pyarrow an open Python file, and pyarrow's
+    read-ahead can still be reading it on an I/O thread when the call returns. A process that ends
+    within a few milliseconds of such a read then aborts ("terminate called without an active
+    exception", exit 134; apache/arrow#34314): the thread waits for the GIL of an interpreter that is
+    gone. pyarrow reading the file by its path needs no GIL.
+
+    Args:
+        path: The parquet file.
+        columns: The columns to read; all when None.
+    """
+    import pyarrow.parquet as pq
+
+    return pq.read_table(Path(path), columns=columns).to_pandas()
+
+
 def read_info(root: str | Path) -> dict:
     """LeRobot's ``meta/info.json`` of a dataset root.
 
@@ -245,13 +263,11 @@ def read_attempts(root: str | Path, columns=ATTEMPT_COLUMNS):
         FileNotFoundError: If the file is missing.
         ValueError: If it cannot be read or lacks a column in ``columns``.
     """
-    import pandas as pd
-
     path = Path(root) / ATTEMPTS_FILE
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found: the silentfail builder writes it")
     try:
-        attempts = pd.read_parquet(path)
+        attempts = read_parquet(path)
     except Exception as err:  # pyarrow raises several types for a damaged file
         raise ValueError(f"{path} cannot be read: {str(err).splitlines()[0]}") from err
     absent = [c for c in columns if c not in attempts.columns]
@@ -273,7 +289,6 @@ def read_episode_labels(root: str | Path):
         ValueError: If a label column is missing.
     """
     import pandas as pd
-    import pyarrow.parquet as pq
 
     root = Path(root)
     require_features(read_info(root), LABEL_KEYS, root)
@@ -281,5 +296,5 @@ def read_episode_labels(root: str | Path):
     if not files:
         raise FileNotFoundError(f"{root / 'data'} holds no {DATA_GLOB} files")
     columns = [EPISODE_INDEX_KEY, *LABEL_KEYS]
-    frames = pd.concat([pq.read_table(f, columns=columns).to_pandas() for f in files])
+    frames = pd.concat([read_parquet(f, columns) for f in files])
     return frames.groupby(EPISODE_INDEX_KEY)[list(LABEL_KEYS)].first().astype(bool)

@@ -203,7 +203,7 @@ def read_table(path: str | Path) -> pd.DataFrame:
             # Read every cell as text so that a bad cell is reported rather than silently coerced.
             df = pd.read_csv(path, dtype=str, keep_default_na=False, skipinitialspace=True)
         else:
-            df = pd.read_parquet(path)
+            df = schema.read_parquet(path)
     except (pd.errors.ParserError, pd.errors.EmptyDataError, OSError, ValueError) as err:
         raise ValueError(f"{path}: cannot read as {suffix[1:]}: {str(err).splitlines()[0]}") from err
     return df

@@ -46,6 +46,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from eval.data.schema import read_parquet
+
 if TYPE_CHECKING:
     from builder.config import BuildConfig
     from builder.sim.perturb import EpisodeSetup
@@ -168,13 +170,11 @@ def count_video_frames(root: Path) -> int:
 
 def kept_attempts(root: Path) -> tuple[BuildConfig, list[int]]:
     """The stored BuildConfig of a dataset and its kept attempt indices in episode order."""
-    import pandas as pd
-
     from builder.config import BuildConfig
     from builder.constants import ATTEMPTS_FILE, BUILD_CONFIG_FILE
 
     cfg = BuildConfig.from_dict(json.loads((root / BUILD_CONFIG_FILE).read_text())["config"])
-    table = pd.read_parquet(root / ATTEMPTS_FILE)
+    table = read_parquet(root / ATTEMPTS_FILE)
     kept = table[table["kept"]].sort_values("episode_index")
     return cfg, [int(i) for i in kept["attempt_index"]]
 
@@ -233,8 +233,6 @@ def measure_floor(
         ``n_physics`` episodes; render and encode: median over up to ``FLOOR_DRAWN_EPISODES``), and
         ``same_episodes``: whether the replayed states equal the dataset's first episode.
     """
-    import pandas as pd
-
     from builder.attempts import worker_simulator
     from builder.constants import STATE_KEY
     from builder.dataset.writer import encoder_config
@@ -251,7 +249,7 @@ def measure_floor(
         with _clock(times, i):
             records.append(sim.run(setup))
     physics = tuple(np.mean([times[i][k] for i in times]) for k in (0, 1))
-    first = pd.read_parquet(sorted((root / "data").rglob("*.parquet"))[0])
+    first = read_parquet(sorted((root / "data").rglob("*.parquet"))[0])
     stored = np.stack(first.loc[first["episode_index"] == 0, STATE_KEY].to_numpy())
     same = bool(np.array_equal(stored, records[0].state.astype(np.float32)))
     encoder = encoder_config(cfg.vcodec)

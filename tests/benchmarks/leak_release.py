@@ -27,6 +27,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from eval.data.schema import read_parquet
+
 SIGNAL_PREFIXES = ("stats/observation.", "stats/action/")
 
 
@@ -61,7 +63,7 @@ def main() -> None:
 
     key = json.loads(Path(args.answer_key).read_text())
     y = np.array([e["robot_flag"] and not e["gt_success"] for e in key["episodes"]], dtype=int)
-    meta = pd.concat([pd.read_parquet(p) for p in sorted(Path(args.test).glob("meta/episodes/*/*.parquet"))])
+    meta = pd.concat([read_parquet(p) for p in sorted(Path(args.test).glob("meta/episodes/*/*.parquet"))])
     meta = meta.sort_values("episode_index").reset_index(drop=True)
     if meta["episode_index"].tolist() != [e["episode_index"] for e in key["episodes"]]:
         raise SystemExit("the answer key's episodes are not the test dataset's")

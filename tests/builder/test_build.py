@@ -16,13 +16,14 @@ from builder.build import build, check_encoder
 from builder.config import BuildConfig, PerturbationConfig
 from builder.constants import ATTEMPTS_FILE, BUILD_CONFIG_FILE, EPISODE_STEPS, JOINT_NAMES
 from builder.sim.labels import FAILURE_MODES, gt_criteria
+from eval.data.schema import read_parquet
 
 TASKS = ["transfer", "insertion"]
 
 
 def _data_frames(root: Path) -> pd.DataFrame:
     files = sorted((root / "data").rglob("*.parquet"))
-    return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+    return pd.concat([read_parquet(f) for f in files], ignore_index=True)
 
 
 @pytest.mark.parametrize("task", TASKS)
@@ -74,7 +75,7 @@ def test_lerobot_outcome_columns_mark_the_last_frame(tiny_dataset, task):
 def test_image_stats_count_every_frame(tiny_dataset):
     """Each episode's image statistics count all 400 frames, on lerobot's 0-1 scale."""
     root = tiny_dataset("transfer")
-    episodes = pd.concat(pd.read_parquet(f) for f in sorted((root / "meta" / "episodes").rglob("*.parquet")))
+    episodes = pd.concat(read_parquet(f) for f in sorted((root / "meta" / "episodes").rglob("*.parquet")))
     per_frame = 48 * 64  # below lerobot's downsampling threshold
     assert [int(c[0]) for c in episodes["stats/observation.images.top/count"]] == [
         EPISODE_STEPS * per_frame
@@ -88,7 +89,7 @@ def test_image_stats_count_every_frame(tiny_dataset):
 def test_attempts_table_accounts_for_every_attempt(tiny_dataset, task):
     """The attempts table lists every attempt, kept or not, with its labels and privileged pose."""
     root = tiny_dataset(task)
-    attempts = pd.read_parquet(root / ATTEMPTS_FILE)
+    attempts = read_parquet(root / ATTEMPTS_FILE)
     assert list(attempts["attempt_index"]) == list(range(len(attempts)))
     kept = attempts[attempts["kept"]]
     assert list(kept["episode_index"]) == [0, 1, 2]
@@ -120,7 +121,7 @@ def test_gt_criteria_rederive_every_label_of_the_release(tiny_dataset, task):
     """A reader who has only meta/ re-derives gt_success of every flagged attempt from gt_criteria and the
     outcome columns; the kept episodes are settled (gt_success_later agrees)."""
     root = tiny_dataset(task)
-    attempts = pd.read_parquet(root / ATTEMPTS_FILE)
+    attempts = read_parquet(root / ATTEMPTS_FILE)
     criteria = json.loads((root / BUILD_CONFIG_FILE).read_text())["gt_criteria"]
     assert {c["column"] for c in criteria} <= set(attempts.columns)
     flagged = attempts[attempts["robot_flag"]]
@@ -196,7 +197,7 @@ def test_resume_after_sigkill_matches_an_uninterrupted_build(tmp_path):
     subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     pd.testing.assert_frame_equal(_data_frames(ref), _data_frames(killed))
     assert not (killed / ".work").exists()
-    ref_attempts, new_attempts = pd.read_parquet(ref / ATTEMPTS_FILE), pd.read_parquet(killed / ATTEMPTS_FILE)
+    ref_attempts, new_attempts = read_parquet(ref / ATTEMPTS_FILE), read_parquet(killed / ATTEMPTS_FILE)
     pd.testing.assert_frame_equal(
         ref_attempts.drop(columns="physics_s"), new_attempts.drop(columns="physics_s")
     )

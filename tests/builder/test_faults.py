@@ -25,6 +25,7 @@ import pytest
 
 from builder.build import FAULT_ENV, FAULT_POINTS
 from builder.lock import LOCK_FILE, RootLockedError, check_unlocked
+from eval.data.schema import read_parquet
 
 pytestmark = pytest.mark.slow
 
@@ -121,7 +122,7 @@ def _snapshot(root: Path) -> dict:
     for rel in files:
         path = root / rel
         if rel.endswith(".parquet"):
-            table = pd.read_parquet(path)
+            table = read_parquet(path)
             snap[rel] = table.drop(columns=[c for c in table.columns if c == "physics_s"])
         elif rel.endswith(".json"):
             snap[rel] = json.loads(path.read_text())

@@ -17,6 +17,7 @@ ray = pytest.importorskip("ray")
 from builder.build import build  # noqa: E402
 from builder.config import BuildConfig  # noqa: E402
 from builder.constants import ATTEMPTS_FILE, EPISODE_STEPS  # noqa: E402
+from eval.data.schema import read_parquet  # noqa: E402
 
 pytestmark = pytest.mark.slow
 
@@ -39,7 +40,7 @@ def _cfg(root: Path, **kw) -> BuildConfig:
 
 def _data_frames(root: Path) -> pd.DataFrame:
     files = sorted((root / "data").rglob("*.parquet"))
-    return pd.concat([pd.read_parquet(f) for f in files], ignore_index=True)
+    return pd.concat([read_parquet(f) for f in files], ignore_index=True)
 
 
 def _video_frames(root: Path) -> int:
@@ -58,7 +59,7 @@ def _assert_same_dataset(reference: Path, root: Path) -> None:
     assert list(data.groupby("episode_index").size()) == [EPISODE_STEPS] * N_EPISODES  # no episode twice
     assert data["index"].is_unique
     assert _video_frames(root) == N_EPISODES * EPISODE_STEPS
-    ref_attempts, attempts = pd.read_parquet(reference / ATTEMPTS_FILE), pd.read_parquet(root / ATTEMPTS_FILE)
+    ref_attempts, attempts = read_parquet(reference / ATTEMPTS_FILE), read_parquet(root / ATTEMPTS_FILE)
     pd.testing.assert_frame_equal(ref_attempts.drop(columns="physics_s"), attempts.drop(columns="physics_s"))
     assert not (root / ".work").exists()
 

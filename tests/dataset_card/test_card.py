@@ -1,11 +1,11 @@
 import json
 import shutil
 
-import pandas as pd
 import pytest
 
 from dataset_card import cli
 from dataset_card.card import CardConfig, gather, write_card
+from eval.data.schema import read_parquet
 from eval.metrics import METRIC_KEYS
 
 # Five episodes give a test split of two, shared with the leaderboard tests' build.
@@ -55,7 +55,7 @@ def test_composition_and_split_come_from_the_attempts_table(copy_of, task):
     """Table I counts and the split's class counts equal those computed from meta/attempts.parquet."""
     root = copy_of(task)
     text = write_card(CardConfig(root=str(root))).read_text()
-    attempts = pd.read_parquet(root / "meta" / "attempts.parquet")
+    attempts = read_parquet(root / "meta" / "attempts.parquet")
     kept = attempts[attempts["kept"]]
     n_fs = int((~kept["gt_success"]).sum())
     assert f"| Attempts simulated | {len(attempts)} |" in text
@@ -105,7 +105,7 @@ def test_card_snippet_rederives_every_label(copy_of, task):
     assert len([line for line in code.splitlines() if line.strip()]) == 5  # as the card says
     namespace = {}
     exec(code.replace("path/to/root", str(root)), namespace)  # the card's own snippet, as printed
-    attempts = pd.read_parquet(root / "meta" / "attempts.parquet")
+    attempts = read_parquet(root / "meta" / "attempts.parquet")
     criteria = json.loads((root / "meta" / "silentfail_build.json").read_text())["gt_criteria"]
     derived = namespace["gt_success"].to_numpy(bool)
     flagged = attempts["robot_flag"].to_numpy(bool)
@@ -120,7 +120,7 @@ def test_card_documents_outcome_columns_criteria_and_later_label(copy_of, task):
 
     root = copy_of(task)
     text = write_card(CardConfig(root=str(root))).read_text()
-    attempts = pd.read_parquet(root / "meta" / "attempts.parquet")
+    attempts = read_parquet(root / "meta" / "attempts.parquet")
     criteria = json.loads((root / "meta" / "silentfail_build.json").read_text())["gt_criteria"]
     summary = outcome_summary(attempts, criteria)
     for c, row in zip(criteria, summary["criteria"], strict=True):
@@ -150,7 +150,7 @@ def test_card_writes_outcome_figure_and_final_frames_under_assets(copy_of):
     assert "assets/outcomes.png" in links
     assert all(link.startswith("assets/") and (root / link).is_file() for link in links)
     frames = {ep.episode_index: ep.final_frame for ep in load_task(str(root)).episodes}
-    kept = pd.read_parquet(root / "meta" / "attempts.parquet").query("kept")
+    kept = read_parquet(root / "meta" / "attempts.parquet").query("kept")
     shown = re.findall(r"episode (\d+)\]\((assets/final_frame_[^)]+)\)", text)
     assert len(shown) == 1 + kept.loc[~kept["gt_success"], "failure_mode"].nunique()
     for episode, link in shown:
@@ -287,7 +287,7 @@ def test_datasets_load_dataset_reads_frames_with_both_labels(copy_of, tmp_path):
     assert {"robot_flag", "gt_success", "episode_index", "observation.state"} <= set(frames.column_names)
     table = frames.select_columns(["episode_index", "robot_flag", "gt_success"]).to_pandas()
     per_episode = table.groupby("episode_index").first()
-    attempts = pd.read_parquet(root / "meta" / "attempts.parquet").query("kept").set_index("episode_index")
+    attempts = read_parquet(root / "meta" / "attempts.parquet").query("kept").set_index("episode_index")
     assert per_episode["robot_flag"].all()
     assert (per_episode["gt_success"] == attempts.loc[per_episode.index, "gt_success"]).all()
 

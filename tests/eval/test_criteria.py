@@ -8,6 +8,7 @@ import pandas as pd
 import pytest
 
 from eval.criteria import check_criteria, episode_labels, labels_from_criteria, near_tolerance_share
+from eval.data.schema import read_parquet
 
 CRITERIA = [
     {"column": "outcome_height_m", "op": ">=", "tolerance": 0.10, "unit": "m"},
@@ -111,7 +112,7 @@ def test_criteria_of_a_real_build_reproduce_gt_success_on_flagged_attempts(tiny_
     """A real build's gt_criteria, applied to its outcome columns, equal gt_success wherever flagged."""
     root = tiny_dataset(task)
     criteria = json.loads((root / "meta" / "silentfail_build.json").read_text())["gt_criteria"]
-    attempts = pd.read_parquet(root / "meta" / "attempts.parquet")
+    attempts = read_parquet(root / "meta" / "attempts.parquet")
     assert all(c["column"].startswith("outcome_") for c in criteria)
     flagged = attempts["robot_flag"].to_numpy(bool)
     derived = labels_from_criteria(attempts, criteria)

@@ -1,4 +1,6 @@
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -100,3 +102,42 @@ def test_real_build_reads_through_the_schema(tiny_dataset):
     assert len(schema.joint_names(info, root)) == 14
     assert list(schema.read_episode_labels(root).index) == [0, 1, 2]
     assert set(schema.read_attempts(root)["kept"]) <= {True, False}
+
+
+_OPENS_PARQUET = """
+import sys
+from pathlib import Path
+
+opened = []
+sys.addaudithook(lambda event, args: opened.append(str(args[0])) if event == "open" else None)
+
+import pandas as pd
+from dataset_card.card import gather
+from eval.data import schema
+from eval.data.verify import verify
+from eval.leaderboard.submission import read_predictions
+
+root, tmp = Path(sys.argv[1]), Path(sys.argv[2])
+pd.DataFrame({"episode_index": [0, 1], "score": [0.1, 0.9]}).to_parquet(tmp / "pred.parquet")
+opened.clear()
+assert verify(root) == []
+schema.read_attempts(root)
+schema.read_episode_labels(root)
+read_predictions(tmp / "pred.parquet")
+gather(root)
+print("\\n".join(p for p in opened if p.endswith(".parquet")))
+"""
+
+
+def test_parquet_files_are_read_by_path_not_through_python_files(tiny_dataset, tmp_path):
+    """The readers hand pyarrow a path, never an open Python file: pyarrow's read-ahead of a Python file
+    can outlive the call, and a process ending just after it aborts with exit 134 (schema.read_parquet).
+    Python's audit hook sees every file Python itself opens; the readers must open no parquet file."""
+    run = subprocess.run(
+        [sys.executable, "-c", _OPENS_PARQUET, str(tiny_dataset("transfer")), str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "", f"opened as Python files: {run.stdout}"

@@ -84,7 +84,7 @@ def _drop_one_row(root: Path) -> None:
 
 def _flip_kept_gt(root: Path) -> None:
     path = root / schema.ATTEMPTS_FILE
-    attempts = pd.read_parquet(path)
+    attempts = schema.read_parquet(path)
     row = attempts.index[attempts["episode_index"] == 1][0]
     attempts.loc[row, "gt_success"] = not attempts.loc[row, "gt_success"]
     attempts.to_parquet(path, index=False)
@@ -92,7 +92,7 @@ def _flip_kept_gt(root: Path) -> None:
 
 def _criteria_disagree(root: Path) -> None:
     """Tolerances that every flagged attempt passes (or fails, if all are already successes)."""
-    attempts = pd.read_parquet(root / schema.ATTEMPTS_FILE)
+    attempts = schema.read_parquet(root / schema.ATTEMPTS_FILE)
     everything_passes = not attempts.loc[attempts["robot_flag"], "gt_success"].all()
 
     def change(record):

@@ -9,6 +9,7 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 
+from eval.data.schema import read_parquet
 from eval.leaderboard.answer_key import load_answer_key
 from eval.leaderboard.release import ReleaseConfig, check_public_test, release
 from eval.leaderboard.submission import ScoreConfig, load_test_split, score_submission
@@ -30,7 +31,7 @@ def released(source, tmp_path_factory):
 
 
 def _frames(root):
-    return pd.concat([pd.read_parquet(p) for p in sorted(root.glob("data/*/*.parquet"))], ignore_index=True)
+    return pd.concat([read_parquet(p) for p in sorted(root.glob("data/*/*.parquet"))], ignore_index=True)
 
 
 def test_public_test_has_no_label_anywhere(released):
@@ -73,7 +74,7 @@ def test_answer_key_and_public_test_reproduce_the_test_labels(source, released):
     assert source_ids == truth.episode_index.tolist()
     assert key.is_false_success.tolist() == truth.is_false_success.tolist()
     assert key.gt_success.tolist() == truth.gt_success.tolist()
-    attempts = pd.read_parquet(source / "meta" / "attempts.parquet").query("kept").set_index("episode_index")
+    attempts = read_parquet(source / "meta" / "attempts.parquet").query("kept").set_index("episode_index")
     assert [e["failure_mode"] for e in content["episodes"]] == attempts.loc[
         source_ids, "failure_mode"
     ].tolist()
@@ -101,7 +102,7 @@ def test_public_datasets_load_with_lerobot_and_datasets(released, tmp_path):
     assert "gt_success" in train[0]
     train_info = json.loads((released["train"] / "meta" / "info.json").read_text())
     assert train_info["splits"] == {"train": f"0:{train.meta.total_episodes}"}
-    attempts = pd.read_parquet(released["train"] / "meta" / "attempts.parquet")
+    attempts = read_parquet(released["train"] / "meta" / "attempts.parquet")
     assert sorted(attempts.episode_index) == list(range(train.meta.total_episodes))
 
 
@@ -150,12 +151,12 @@ def _flip_labels(root):
         i = table.schema.get_field_index("gt_success")
         pq.write_table(table.set_column(i, "gt_success", pc.invert(table.column(i))), path)
     for path in root.glob("meta/episodes/*/*.parquet"):
-        frame = pd.read_parquet(path)
+        frame = read_parquet(path)
         for column in [c for c in frame.columns if c.startswith("stats/gt_success/")]:
             if not column.endswith(("/std", "/count")):
                 frame[column] = [1 - np.asarray(v) for v in frame[column]]
         frame.to_parquet(path, index=False)
-    attempts = pd.read_parquet(root / "meta" / "attempts.parquet")
+    attempts = read_parquet(root / "meta" / "attempts.parquet")
     attempts["gt_success"] = ~attempts["gt_success"].astype(bool)
     attempts.to_parquet(root / "meta" / "attempts.parquet", index=False)
 

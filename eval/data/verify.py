@@ -233,7 +233,7 @@ def _read_episodes(root: Path, info: dict, out: list[Problem]):
             out.append(Problem(path, f"lacks the column(s) {', '.join(absent)}"))
             continue
         try:
-            tables.append(pq.read_table(path, columns=needed).to_pandas())
+            tables.append(schema.read_parquet(path, needed))
         except Exception as err:
             out.append(Problem(path, f"cannot be read as parquet ({_first_line(err)})"))
     if out:

@@ -230,7 +230,7 @@ def check_public_test(root: str | Path) -> None:
     keys = [schema.ROBOT_FLAG_KEY, "next.done", "next.success"]
     if all(k in info["features"] for k in keys):
         for path in sorted(root.glob(schema.DATA_GLOB)):
-            frame = pq.read_table(path, columns=keys).to_pandas().astype(bool)
+            frame = schema.read_parquet(path, keys).astype(bool)
             derived = frame["next.done"] & frame[schema.ROBOT_FLAG_KEY]
             if not frame["next.success"].equals(derived):
                 raise ValueError(f"{path}: next.success is not next.done and robot_flag on every frame")

@@ -38,9 +38,8 @@ import sys
 import time
 from pathlib import Path
 
-import pyarrow.parquet as pq
-
 from builder.env.replay import env_config_of_build
+from eval.data.schema import read_parquet
 
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
@@ -124,7 +123,7 @@ def training_sets(args, root: Path, task: str, out: Path) -> dict:
     path = out / "sets.json"
     if path.is_file():
         return json.loads(path.read_text())
-    attempts = pq.read_table(root / "meta/attempts.parquet").to_pandas()
+    attempts = read_parquet(root / "meta/attempts.parquet")
     kept = attempts[attempts["kept"]].sort_values("episode_index")
     every = [int(e) for e in kept["episode_index"]]
     true = [int(e) for e in kept.loc[kept["gt_success"].astype(bool), "episode_index"]]
@@ -243,7 +242,7 @@ def main() -> None:
     info = json.loads((root / "meta/info.json").read_text())
     height, width = info["features"]["observation.images.top"]["shape"][:2]
     image_size = f"{height}x{width}"
-    attempts = pq.read_table(root / "meta/attempts.parquet").to_pandas()
+    attempts = read_parquet(root / "meta/attempts.parquet")
     if args.eval_seed <= int(attempts["attempt_index"].max()):
         raise SystemExit(f"downstream: error: --eval-seed {args.eval_seed} overlaps the dataset's attempts")
     out.mkdir(parents=True, exist_ok=True)

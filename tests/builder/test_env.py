@@ -27,6 +27,7 @@ from builder.constants import (
 )
 from builder.env.aloha import AlohaEnv, AlohaEnvConfig
 from builder.env.replay import agreement, env_config_of_build, replay_dataset
+from eval.data.schema import read_parquet
 
 REPO = Path(__file__).resolve().parents[2]
 SIZE = "48x64"  # the tiny_dataset fixture's image size
@@ -38,7 +39,7 @@ def _frames(root: Path) -> dict:
 
 
 def _attempt_of(root: Path, episode: int) -> dict:
-    attempts = pq.read_table(root / ATTEMPTS_FILE).to_pandas()
+    attempts = read_parquet(root / ATTEMPTS_FILE)
     return attempts[attempts["kept"] & (attempts["episode_index"] == episode)].iloc[0].to_dict()
 
 
@@ -120,7 +121,7 @@ def test_lerobot_vector_env_reports_is_success_and_the_dataset_keys(tiny_dataset
     cfg = SilentfailEnv(task="transfer", seed=build["seed"], image_size=SIZE)
     assert set(env_to_policy_features(cfg)) == {ACTION_KEY, STATE_KEY, VELOCITY_KEY, EFFORT_KEY, IMAGE_KEY}
     frames = _frames(root)
-    attempts = pq.read_table(root / ATTEMPTS_FILE).to_pandas()
+    attempts = read_parquet(root / ATTEMPTS_FILE)
     # One episode the builder judged a success and one it judged a false success, if the build has both.
     episodes = {bool(r.gt_success): int(r.episode_index) for r in attempts[attempts["kept"]].itertuples()}
     vec = make_env(cfg, n_envs=1)["silentfail"][0]

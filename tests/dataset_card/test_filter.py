@@ -7,11 +7,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-import pyarrow.parquet as pq
 import pytest
 
 from dataset_card import cli
 from dataset_card.filter import FilterConfig, describe, episodes_arg, filter_dataset, plan_filter
+from eval.data.schema import read_parquet
 
 N_EPISODES = 5
 
@@ -23,9 +23,7 @@ def source(tiny_dataset):
 
 def _frames(root):
     columns = ["episode_index", "frame_index", "observation.state"]
-    parts = [
-        pq.read_table(p, columns=columns).to_pandas() for p in sorted(Path(root).glob("data/*/*.parquet"))
-    ]
+    parts = [read_parquet(p, columns) for p in sorted(Path(root).glob("data/*/*.parquet"))]
     return pd.concat(parts).sort_values(["episode_index", "frame_index"])
 
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import copy
 import errno
 import functools
 import json
@@ -448,10 +449,28 @@ def _render_model(task: str, meshes: str):
     return render_scene(task, meshes)
 
 
+def _appearance(cfg: BuildConfig, index: int, n_lights: int):
+    """Attempt ``index``'s appearance (``vary_appearance`` builds only), drawn from its own stream."""
+    from .sim.appearance import draw_appearance
+
+    return draw_appearance(cfg.seed, index, n_lights)
+
+
+def _appearance_columns(cfg: BuildConfig, rows: list[dict]) -> list[dict]:
+    """``rows`` with each attempt's ``appearance_*`` draws added, for a ``vary_appearance`` build."""
+    from .sim.appearance import directional_lights
+
+    if not cfg.vary_appearance:
+        return rows
+    n_lights = len(directional_lights(_render_model(cfg.task, cfg.render_meshes)))
+    return [{**row, **_appearance(cfg, row["attempt_index"], n_lights).to_row()} for row in rows]
+
+
 def _shard_unit(cfg_dict: dict, shard: int, attempts: list[int], work: str) -> dict:
     """Render and write kept attempts ``attempts`` as the LeRobot dataset ``shards/shard_NNNN``."""
     from .dataset.video import encoder_cpu_seconds
     from .dataset.writer import add_episode, create_dataset
+    from .sim.appearance import appearance_setter, directional_lights
     from .sim.render import top_camera
     from .sim.tasks import get_task
 
@@ -463,6 +482,10 @@ def _shard_unit(cfg_dict: dict, shard: int, attempts: list[int], work: str) -> d
     shutil.rmtree(tmp, ignore_errors=True)
     task = get_task(cfg.task)
     model = _render_model(cfg.task, cfg.render_meshes)
+    if cfg.vary_appearance:
+        # Each episode edits its own copy, so the worker's cached model keeps the scene's appearance.
+        model = copy.copy(model)
+        set_appearance, n_lights = appearance_setter(model), len(directional_lights(model))
     # Wall seconds of drawing and of the rest of the writing, and this unit's CPU seconds by stage:
     # the encoder threads' own, this thread's outside drawing (lerobot's writer), and the remainder
     # of the process's (drawing, with Mesa's rasterizer threads).
@@ -488,6 +511,8 @@ def _shard_unit(cfg_dict: dict, shard: int, attempts: list[int], work: str) -> d
             row = label_record(cfg.task, record, cfg.flag_mode)
             t0, render_before = time.perf_counter(), timings["render_s"]
             labels = row["robot_flag"], row["gt_success"]
+            if cfg.vary_appearance:
+                set_appearance(_appearance(cfg, index, n_lights))
             add_episode(dataset, record, frames(record.qpos), task.description, *labels)
             timings["write_s"] += time.perf_counter() - t0 - (timings["render_s"] - render_before)
             if shard == 1:
@@ -711,7 +736,7 @@ def _root_merge_unit(
     merge_datasets([Path(p) for p in sources], merged, cfg.repo_id, stats_from=[Path(p) for p in shards])
     _fault("merge")
     write_splits(merged, split_ranges(cfg.n_episodes, cfg.n_test))
-    table = pd.DataFrame(rows)
+    table = pd.DataFrame(_appearance_columns(cfg, rows))
     episode_of = {a: e for e, a in enumerate(kept)}
     table.insert(1, "kept", table["attempt_index"].isin(episode_of))
     table.insert(2, "episode_index", table["attempt_index"].map(episode_of).fillna(-1).astype(int))

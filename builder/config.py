@@ -173,6 +173,9 @@ class BuildConfig:
         render_meshes: What the frames are drawn with: ``"simplified"`` (a render-only copy of the joint
             scene with simplified meshes, :mod:`silentfail.builder.sim.render_model`) or ``"full"``
             (gym-aloha's meshes, as physics uses them). Only the video differs.
+        vary_appearance: Draw each episode's camera mount, lights and table colour from its attempt's
+            seed (:mod:`silentfail.builder.sim.appearance`); None: the task's default. Only the video
+            differs.
     """
 
     task: str
@@ -191,6 +194,7 @@ class BuildConfig:
     ray_address: str = ""
     pin_workers: bool = True
     render_meshes: str = "simplified"
+    vary_appearance: bool | None = None
 
     def __post_init__(self):
         """Validate and fill defaults."""
@@ -229,6 +233,10 @@ class BuildConfig:
             raise ValueError(
                 f"render_meshes must be one of {', '.join(RENDER_MESHES)}, got {self.render_meshes!r}"
             )
+        if self.vary_appearance is None:
+            object.__setattr__(self, "vary_appearance", get_task(self.task).vary_appearance)
+        if not isinstance(self.vary_appearance, bool):
+            raise ValueError(f"vary_appearance must be true, false or null, got {self.vary_appearance!r}")
         if not str(self.root):
             raise ValueError("root must be a directory path, got ''")
         object.__setattr__(self, "root", str(Path(self.root).expanduser().absolute()))
@@ -262,8 +270,9 @@ class BuildConfig:
     @classmethod
     def from_dict(cls, d: dict) -> BuildConfig:
         """Inverse of :meth:`to_dict`."""
-        # A record from before render_meshes existed was drawn with the full meshes.
-        d = {"render_meshes": "full", **d}
+        # A record from before render_meshes existed was drawn with the full meshes, and one from before
+        # vary_appearance with the scene's one appearance.
+        d = {"render_meshes": "full", "vary_appearance": False, **d}
         pert = dict(d.pop("perturbation"))
         if pert.get("friction_range") is not None:
             pert["friction_range"] = tuple(pert["friction_range"])

@@ -57,6 +57,8 @@ FLAG_THRESHOLDS = {
     ("loose", "insertion"): _TRACKING,
     ("strict", "transfer"): (*_TRACKING, "FLAG_MIN_HOLD_OPENING", "FLAG_MIN_RELEASE_OPENING"),
     ("strict", "insertion"): (*_TRACKING, "FLAG_MIN_HOLD_OPENING"),
+    ("loose", "insertion_bump"): _TRACKING,
+    ("strict", "insertion_bump"): (*_TRACKING, "FLAG_MIN_HOLD_OPENING"),
 }
 # Thresholds that name a failure mode but enter none of the task's gt_success criteria (transfer's
 # table clearance tells a cube left behind from one dropped; builder/sim/labels.py `failure_mode`).
@@ -64,7 +66,7 @@ FAILURE_MODE_ONLY = {"transfer": ("TABLE_CLEARANCE_M",)}
 # Threshold name suffix -> unit shown on the card; a name without one is a normalized gripper opening.
 UNITS = (("_RAD", "rad"), ("_DEG", "deg"), ("_M", "m"), ("_S", "s"))
 # A threshold whose name holds one of these belongs to that task only (builder naming: GT_INSERT_*).
-TASK_TOKENS = {"transfer": "_TRANSFER_", "insertion": "_INSERT_"}
+TASK_TOKENS = {"transfer": "_TRANSFER_", "insertion": "_INSERT_", "insertion_bump": "_INSERT_"}
 # The card's images, relative to the card: written by write_card, linked by the template.
 ASSETS_DIR = "assets"
 OUTCOME_FIGURE = f"{ASSETS_DIR}/outcomes.png"
@@ -94,6 +96,12 @@ MODE_DESCRIPTIONS = {
         "dropped": "the peg or the socket ends on the table (its centre below the table clearance)",
         "not_inserted": "the peg's end is outside the socket's bore",
         "not_seated": "the peg's end is inside the bore but short of the pin",
+    },
+    "insertion_bump": {
+        "none": "the task succeeded (`gt_success` true)",
+        "dropped": "the peg or the socket ends on the table (its centre below the table clearance)",
+        "not_inserted": "the bump backed the peg's end out of the socket's bore",
+        "not_seated": "the bump backed the peg's end off the pin, still inside the bore",
     },
 }
 # A repository URL the card can link into: http(s), no trailing slash.
@@ -154,7 +162,7 @@ def _labels(labels: dict | None, task: str, flag_mode: str | None) -> list[dict]
     """
     if labels is None:
         return None
-    others = [token for name, token in TASK_TOKENS.items() if name != task]
+    others = set(TASK_TOKENS.values()) - {TASK_TOKENS.get(task)}
     flag = FLAG_THRESHOLDS.get((flag_mode, task))
     rows = []
     for name, value in sorted(labels.items()):

@@ -50,6 +50,8 @@ class Task:
         bump_window: ``(first, last)`` control steps at which the bump may hit the held object, or None
             for a task without one (:func:`silentfail.builder.sim.perturb.draw_setup` draws the step).
         bump_direction: World-frame unit direction of the bump's force on the held object.
+        vary_appearance: Whether the task's builds vary the camera mount, lights and table per episode
+            by default (:mod:`silentfail.builder.sim.appearance`); off for the paper's two regimes.
         grasp_frame: Frame at which the objects' offsets from the tool points holding them are recorded
             (after the grasp, before any slip or bump), or None for none.
         fixture_body: The second object (the socket) or None.
@@ -78,6 +80,7 @@ class Task:
     bump_window: tuple[int, int] | None = None
     bump_direction: tuple[float, float, float] = (1.0, 0.0, 0.0)
     grasp_frame: int | None = None
+    vary_appearance: bool = False
     fixture_body: str | None = None
     fixture_joint: str | None = None
     fixture_x_range_m: tuple[float, float] = (0.0, 0.0)
@@ -202,6 +205,8 @@ INSERTION_BUMP = dataclasses.replace(
     # Outward along the socket-peg line (world +x): the push backs the peg out of the bore, through the
     # right gripper's fingers.
     bump_direction=(1.0, 0.0, 0.0),
+    # A view that changes from episode to episode, so vision cannot learn one fixed set of pixels.
+    vary_appearance=True,
 )
 
 TASKS: dict[str, Task] = {t.name: t for t in (TRANSFER, INSERTION, INSERTION_BUMP)}

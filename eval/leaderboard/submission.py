@@ -42,7 +42,7 @@ from .store import write_result
 REQUIRED_COLUMNS = ("episode_index", "score")
 OPTIONAL_COLUMNS = ("predicted_label", "task")
 # The benchmark's tasks, only to read a task name out of a submission's file name.
-BENCHMARK_TASKS = ("transfer", "insertion")
+BENCHMARK_TASKS = ("transfer", "insertion", "insertion_bump")
 # Marks a JSON file as a scored submission, so the leaderboard can skip other JSON files.
 RESULT_FORMAT = "silentfail-score/1"
 # How many offending episodes an error message lists before it says "and N more".
@@ -281,8 +281,10 @@ def check_task(predictions: pd.DataFrame, path: str | Path, task: str) -> None:
         named = sorted(set(predictions["task"]))
         if named != [task]:
             raise ValueError(f"{path}: task column says {_list(named)} but the dataset's task is {task!r}")
-    tokens = set(re.split(r"[^a-z0-9]+", path.stem.lower()))
-    in_name = [t for t in BENCHMARK_TASKS if t in tokens]
+    stem = f"_{re.sub(r'[^a-z0-9]+', '_', path.stem.lower())}_"
+    found = [t for t in BENCHMARK_TASKS if f"_{t}_" in stem]
+    # "insertion_bump" holds "insertion": a name found only inside a longer one is not named.
+    in_name = [t for t in found if not any(t != u and f"_{t}_" in f"_{u}_" for u in found)]
     if in_name and in_name != [task]:
         raise ValueError(f"{path}: file name names task {_list(in_name)} but the dataset's task is {task!r}")
 

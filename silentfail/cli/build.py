@@ -94,6 +94,15 @@ OPTIONS: dict[str, tuple[tuple[str, ...], dict]] = {
             "help": "draw frames with gym-aloha's full meshes instead of simplified ones",
         },
     ),
+    "appearance": (
+        ("--appearance",),
+        {
+            "choices": ("fixed", "varied"),
+            "default": None,
+            "help": "one camera mount, lights and table for every episode, or drawn per episode "
+            "(default: the task's; varied for insertion_bump)",
+        },
+    ),
     "no_pin_workers": (
         ("--no-pin-workers",),
         {
@@ -107,7 +116,9 @@ PHYSICS_OPTIONS = (
     "task", "episodes", "seed", "workers", "plan_from", "slip", "preset", "flag", "no_perturb", "jitter_m",
     "yaw_deg", "friction",
 )  # fmt: skip
-BUILD_OPTIONS = ("root", "image_size", "vcodec", "full_meshes", "backend", "ray_address", "no_pin_workers")
+BUILD_OPTIONS = (
+    "root", "image_size", "vcodec", "full_meshes", "appearance", "backend", "ray_address", "no_pin_workers",
+)  # fmt: skip
 
 
 def add_options(parser: argparse.ArgumentParser, names, **defaults) -> None:
@@ -184,6 +195,7 @@ def run_build(args: argparse.Namespace) -> int:
         ray_address=args.ray_address,
         pin_workers=not args.no_pin_workers,
         render_meshes="full" if args.full_meshes else "simplified",
+        vary_appearance=None if args.appearance is None else args.appearance == "varied",
         **physics_fields(args),
     )
     print(json.dumps(build(cfg)))

@@ -20,7 +20,7 @@ from pathlib import Path
 from .build import add_options
 
 # The datasets the main job publishes, each a task at its default configuration.
-TASKS = ("transfer", "insertion")
+TASKS = ("transfer", "insertion", "insertion_bump")
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,7 @@ import pytest
 from silentfail.eval.leaderboard.submission import (
     METRICS,
     ScoreConfig,
+    check_task,
     load_test_split,
     read_predictions,
     score_predictions,
@@ -236,3 +237,24 @@ def test_silentfail_score_writes_result_and_prints_primary_metric(
     argv = ["score", "--root", str(transfer_root), "--predictions", str(good), "--out", str(out)]
     assert main([*argv, "--n-resamples", "200"]) == 0
     assert "balanced_accuracy" in capsys.readouterr().out and out.is_file()
+
+
+@pytest.mark.parametrize(
+    ("stem", "task", "named"),
+    [
+        ("mydetector_insertion_bump", "insertion_bump", None),
+        ("mydetector_insertion_bump", "insertion", "insertion_bump"),
+        ("mydetector_insertion", "insertion_bump", "insertion"),
+        ("insertion-bump-v2", "insertion_bump", None),
+        ("bumpy_transfer", "transfer", None),
+    ],
+)
+def test_a_task_inside_a_longer_task_name_is_not_named(tmp_path, stem, task, named):
+    """The file name names insertion_bump, not insertion, when it holds insertion_bump."""
+    path = tmp_path / f"{stem}.csv"
+    frame = pd.DataFrame({"episode_index": [0], "score": [0.5]})
+    if named is None:
+        check_task(frame, path, task)
+    else:
+        with pytest.raises(ValueError, match=f"file name names task {named} but"):
+            check_task(frame, path, task)

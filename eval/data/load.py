@@ -206,8 +206,10 @@ def _decode_pyav(path: Path, timestamps_s: list[float], fps: int) -> list[np.nda
     return frames
 
 
-def _final_frames(meta, root: Path, episode_indices: list[int], decoder: str) -> dict[int, np.ndarray]:
-    """Each episode's final top-camera frame, located through LeRobot's episode metadata."""
+def _final_frames(
+    meta, root: Path, episode_indices: list[int], decoder: str, frame: int | None = None
+) -> dict[int, np.ndarray]:
+    """Each episode's final top-camera frame (or frame ``frame``), located through LeRobot's metadata."""
     table = (
         meta.episodes.select_columns(["episode_index", "length", f"videos/{IMAGE_KEY}/from_timestamp"])
         .to_pandas()
@@ -218,10 +220,11 @@ def _final_frames(meta, root: Path, episode_indices: list[int], decoder: str) ->
     for ep in episode_indices:
         if ep not in table.index:
             raise ValueError(f"episode {ep} is not in the dataset at {root}")
-        ts = (
-            float(table.loc[ep, f"videos/{IMAGE_KEY}/from_timestamp"])
-            + (int(table.loc[ep, "length"]) - 1) / fps
-        )
+        length = int(table.loc[ep, "length"])
+        if frame is not None and not 0 <= frame < length:
+            raise ValueError(f"frame must be in [0, {length}) for episode {ep} of {root}, got {frame}")
+        index = length - 1 if frame is None else frame
+        ts = float(table.loc[ep, f"videos/{IMAGE_KEY}/from_timestamp"]) + index / fps
         by_file.setdefault(root / meta.get_video_file_path(ep, IMAGE_KEY), []).append((ep, ts))
     frames = {}
     for path, items in by_file.items():
@@ -232,7 +235,7 @@ def _final_frames(meta, root: Path, episode_indices: list[int], decoder: str) ->
 
 
 def final_frames(
-    root: str | Path, episode_indices: list[int], decoder: str = "pyav"
+    root: str | Path, episode_indices: list[int], decoder: str = "pyav", frame: int | None = None
 ) -> dict[int, np.ndarray]:
     """Decode the final top-camera frame of a few episodes of a local dataset, at full resolution.
 
@@ -242,6 +245,7 @@ def final_frames(
         root: Dataset root directory.
         episode_indices: Episodes to decode.
         decoder: ``"pyav"`` or ``"opencv"`` (see :func:`decode_final_frames`).
+        frame: Decode this frame of each episode (0-based) instead of its last.
 
     Returns:
         ``{episode_index: (H, W, 3) uint8 RGB frame}``.
@@ -258,7 +262,7 @@ def final_frames(
     read_info(root)  # a clear error for a directory that is no dataset
     with offline():
         meta = LeRobotDatasetMetadata(f"local/{root.name}", root=root)
-    return _final_frames(meta, root, [int(e) for e in episode_indices], decoder)
+    return _final_frames(meta, root, [int(e) for e in episode_indices], decoder, frame)
 
 
 def check_layout(root: Path, info: dict):

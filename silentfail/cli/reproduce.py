@@ -2,7 +2,8 @@
 
 Usage examples::
 
-    silentfail reproduce                      # seed 42, 500 episodes per task, 480x640: about an hour here
+    silentfail reproduce                      # seed 42, 500 episodes per task, 480x640
+    silentfail reproduce --tasks insertion_bump   # one of the three datasets
     silentfail reproduce --episodes 20 --image-size 96x128 --datasets /tmp/quick --out /tmp/quick
 
 A build that is complete is skipped and one that was interrupted resumes, so a second run re-does only
@@ -49,6 +50,9 @@ class ReproduceConfig:
         """Check the task list (the build and eval configs check the rest)."""
         if not self.tasks or len(set(self.tasks)) != len(self.tasks):
             raise ValueError(f"tasks must be distinct and non-empty, got {self.tasks!r}")
+        unknown = [t for t in self.tasks if t not in TASKS]
+        if unknown:
+            raise ValueError(f"tasks must be among {', '.join(TASKS)}, got {', '.join(unknown)}")
 
 
 def reproduce(cfg: ReproduceConfig, log: Callable[[str], None] = lambda line: None) -> dict:
@@ -103,6 +107,7 @@ def run_reproduce(args: argparse.Namespace) -> int:
         seed=args.seed,
         image_size=args.image_size,
         workers=args.workers,
+        tasks=tuple(t.strip() for t in args.tasks.split(",") if t.strip()),
     )
     print(reproduce(cfg, log=lambda line: print(line, flush=True))["report"])
     return 0
@@ -117,4 +122,9 @@ def register(subparsers) -> None:
     add_options(rep, ("episodes", "seed", "image_size", "workers"), episodes=defaults.episodes)
     rep.add_argument("--datasets", default=defaults.datasets, help="parent folder of the dataset roots")
     rep.add_argument("--out", default=defaults.out, help="eval outputs go to OUT/eval")
+    rep.add_argument(
+        "--tasks",
+        default=",".join(defaults.tasks),
+        help=f"comma-separated tasks to build, evaluate and card (default: {','.join(defaults.tasks)})",
+    )
     rep.set_defaults(func=run_reproduce)

@@ -104,6 +104,17 @@ MODE_DESCRIPTIONS = {
         "not_seated": "the bump backed the peg's end off the pin, still inside the bore",
     },
 }
+# The appearance draws (attempts' appearance_* columns) the card shows, pooled over a prefix's columns:
+# (column prefix, name, unit, scale to the unit).
+APPEARANCE_RANGES = (
+    ("appearance_camera_shift_m_", "camera shift, each axis", "mm", 1000.0),
+    ("appearance_camera_tilt_deg_", "camera tilt, each axis", "deg", 1.0),
+    ("appearance_light_azimuth_deg_", "light direction, azimuth turn", "deg", 1.0),
+    ("appearance_light_elevation_deg_", "light direction, elevation change", "deg", 1.0),
+    ("appearance_light_scale_", "light intensity factor", "", 1.0),
+    ("appearance_ambient_scale", "ambient light factor", "", 1.0),
+    ("appearance_table_rgb_", "table colour, each channel", "", 1.0),
+)
 # A repository URL the card can link into: http(s), no trailing slash.
 _URL = re.compile(r"^https?://\S+[^/\s]$")
 
@@ -221,6 +232,14 @@ def _observed_ranges(attempts: pd.DataFrame) -> list[dict]:
         add("object friction", attempts["object_friction"], "")
     if "slip_velocity_m_s" in attempts and (attempts["slip_velocity_m_s"] != 0).any():
         add("slip pulse speed", attempts["slip_velocity_m_s"], "m/s")
+    if "bump_kind" in attempts and (attempts["bump_kind"] != "none").any():
+        for kind in ("weak", "strong"):
+            add(f"bump force ({kind})", attempts.loc[attempts["bump_kind"] == kind, "bump_force_n"], "N")
+        add("bump control step", attempts.loc[attempts["bump_step"] >= 0, "bump_step"], "step")
+    for prefix, name, unit, scale in APPEARANCE_RANGES:
+        columns = [c for c in attempts.columns if c.startswith(prefix)]
+        if columns:
+            add(name, scale * pd.concat([attempts[c] for c in columns]), unit)
     return rows
 
 

@@ -33,6 +33,7 @@ REPOSITORY_URL = "https://github.com/aaravbedi/Silent-Manipulation-Failures"
 # Paths inside the repository (its default branch) that the card links.
 LEADERBOARD_PATH = "eval/leaderboard/LEADERBOARD.md"
 NOISE_DOC_PATH = "docs/noise.md"
+HEADROOM_DOC_PATH = "docs/headroom.md"
 # The robot model and meshes the scenes load and the video renders: gym-aloha's ViperX assets
 # (pyproject.toml pins gym-aloha; its package metadata gives the licence).
 ASSETS_SOURCE = ("gym-aloha", "https://github.com/huggingface/gym-aloha")
@@ -75,13 +76,15 @@ def links(repository: str = REPOSITORY_URL) -> dict[str, str]:
         repository: The repository's URL, ``https://github.com/OWNER/NAME``.
 
     Returns:
-        ``{"homepage", "leaderboard", "noise_doc", "license", "assets", "assets_name", "assets_license"}``.
+        ``{"homepage", "leaderboard", "noise_doc", "headroom_doc", "license", "assets", "assets_name",
+        "assets_license"}``.
     """
     return {
         "homepage": repository,
         "license": LICENSE,
         "leaderboard": f"{repository}/blob/main/{LEADERBOARD_PATH}",
         "noise_doc": f"{repository}/blob/main/{NOISE_DOC_PATH}",
+        "headroom_doc": f"{repository}/blob/main/{HEADROOM_DOC_PATH}",
         "assets_name": ASSETS_SOURCE[0],
         "assets": ASSETS_SOURCE[1],
         "assets_license": ASSETS_LICENSE,

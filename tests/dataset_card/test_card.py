@@ -525,3 +525,25 @@ def test_cli_card_subcommand_writes_readme(copy_of, capsys):
     assert args.func(args) == 0
     assert 'load_dataset("me/aloha", split="train")' in (root / "README.md").read_text()
     assert "README.md" in capsys.readouterr().out
+
+
+def test_bump_regime_card_shows_its_event_its_appearance_and_its_thresholds(tiny_dataset, tmp_path):
+    """The third regime's card names the bump and the varied view, gives the drawn ranges of both from
+    the attempts table, keeps insertion's thresholds and no transfer one; a paper regime's says its
+    view is fixed."""
+    root = tmp_path / "bump"
+    shutil.copytree(tiny_dataset("insertion_bump", seed=42, appearance=True), root)
+    text = write_card(CardConfig(root=str(root))).read_text()
+    assert "| Bump on the held peg during the final hold |" in text
+    assert "| Camera, lights and table | drawn per episode (`appearance_*` columns) |" in text
+    attempts = read_parquet(root / "meta" / "attempts.parquet")
+    strong = attempts.loc[attempts["bump_kind"] == "strong", "bump_force_n"]
+    assert f"| bump force (strong) (N) | {strong.min():.3f} | {strong.max():.3f} |" in text
+    assert "| camera shift, each axis (mm) |" in text and "| table colour, each channel |" in text
+    assert "GT_INSERT_DEPTH_TOL_M" in text and "GT_TRANSFER_HOLD_RADIUS_M" not in text
+    assert "the bump backed the peg's end" in text
+    paper = tmp_path / "insertion"
+    shutil.copytree(tiny_dataset("insertion", n_episodes=N_EPISODES), paper)
+    paper_text = write_card(CardConfig(root=str(paper))).read_text()
+    assert "| Camera, lights and table | the same in every episode |" in paper_text
+    assert "Bump on the held peg" not in paper_text and "GT_INSERT_DEPTH_TOL_M" in paper_text

@@ -33,88 +33,19 @@ from silentfail import contract
 from silentfail.eval.data import schema
 from silentfail.eval.data.criteria import CRITERIA_KEY, check_criteria
 from silentfail.eval.data.verify import preflight
-from silentfail.eval.measure.metrics import METRIC_KEYS, metric_label
 from silentfail.eval.measure.outcomes import example_episodes, outcome_summary
-from silentfail.eval.report.results import DatasetResult, Interval, Results, TaskEntry, read_results
+from silentfail.eval.report.results import read_results
 
+from .baselines import learned_rows, result_rows
 from .metadata import ATTEMPTS_CONFIG, REPOSITORY_URL, front_matter, links
+from .vocabulary import APPEARANCE_RANGES, MODE_DESCRIPTIONS, OUTCOME_DESCRIPTIONS, label_rows
 
 # Columns the card reads from the frames (checked in meta/info.json) and from the attempts table.
 REQUIRED_FEATURES = ("observation.state", "action", "robot_flag", "gt_success")
 ATTEMPT_COLUMNS = contract.ATTEMPT_COLUMNS
-# Metrics of the tolerance-sensitivity table, in the registry's order
-# (silentfail.eval.measure.metrics.METRICS).
-SENSITIVITY_METRICS = ("fs_recall", "balanced_accuracy", "auroc")
-# Label thresholds by name prefix: which label they belong to.
-LABEL_GROUPS = (("FLAG_", "robot_flag"), ("GT_", "gt_success"), ("TABLE_", "gt_success"))
-# The robot_flag thresholds each flag mode reads, by task (builder/sim/labels.py `robot_flag`): the
-# loose flag checks only that the arm joints tracked their commands; the strict one also reads the
-# grippers' final openings (the releasing right gripper's only in transfer). A flag mode not listed
-# here shows every FLAG_ threshold.
-_TRACKING = ("FLAG_MAX_TRACKING_ERROR_RAD", "FLAG_WINDOW_S")
-FLAG_THRESHOLDS = {
-    ("loose", "transfer"): _TRACKING,
-    ("loose", "insertion"): _TRACKING,
-    ("strict", "transfer"): (*_TRACKING, "FLAG_MIN_HOLD_OPENING", "FLAG_MIN_RELEASE_OPENING"),
-    ("strict", "insertion"): (*_TRACKING, "FLAG_MIN_HOLD_OPENING"),
-    ("loose", "insertion_bump"): _TRACKING,
-    ("strict", "insertion_bump"): (*_TRACKING, "FLAG_MIN_HOLD_OPENING"),
-}
-# Thresholds that name a failure mode but enter none of the task's gt_success criteria (transfer's
-# table clearance tells a cube left behind from one dropped; builder/sim/labels.py `failure_mode`).
-FAILURE_MODE_ONLY = {"transfer": ("TABLE_CLEARANCE_M",)}
-# Threshold name suffix -> unit shown on the card; a name without one is a normalized gripper opening.
-UNITS = (("_RAD", "rad"), ("_DEG", "deg"), ("_M", "m"), ("_S", "s"))
-# A threshold whose name holds one of these belongs to that task only (builder naming: GT_INSERT_*).
-TASK_TOKENS = {"transfer": "_TRANSFER_", "insertion": "_INSERT_", "insertion_bump": "_INSERT_"}
 # The card's images, relative to the card: written by write_card, linked by the template.
 ASSETS_DIR = "assets"
 OUTCOME_FIGURE = f"{ASSETS_DIR}/outcomes.png"
-# Prose for the outcome columns and failure modes the builder is known to write; a column or mode
-# not listed here is still shown, with its name only (the names come from the data).
-OUTCOME_DESCRIPTIONS = {
-    "outcome_object_height_m": "height of the manipulated object's centre (cube or peg) above the table top",
-    "outcome_object_to_left_tool_m": "distance from the cube's centre to the left gripper's tool point "
-    "(the point between its fingertips)",
-    "outcome_fixture_height_m": "height of the socket's centre above the table top",
-    "outcome_peg_gap_m": "distance along the socket's axis from the pin's face to the peg's inner end "
-    "(positive: short of the pin; negative: pressed past it)",
-    "outcome_peg_lateral_m": "offset of the peg's inner end from the socket's axis, the larger of its "
-    "two components (the bore is square)",
-}
-# The same mode name can mean different things per task (builder/sim/labels.py `failure_mode`).
-MODE_DESCRIPTIONS = {
-    "transfer": {
-        "none": "the task succeeded (`gt_success` true)",
-        "left_behind": "the cube never left the table",
-        "dropped": "lifted, then back on the table",
-        "in_right_gripper": "the hand-over did not happen: the cube is still in the right gripper",
-        "misplaced": "in the air, in neither gripper",
-    },
-    "insertion": {
-        "none": "the task succeeded (`gt_success` true)",
-        "dropped": "the peg or the socket ends on the table (its centre below the table clearance)",
-        "not_inserted": "the peg's end is outside the socket's bore",
-        "not_seated": "the peg's end is inside the bore but short of the pin",
-    },
-    "insertion_bump": {
-        "none": "the task succeeded (`gt_success` true)",
-        "dropped": "the peg or the socket ends on the table (its centre below the table clearance)",
-        "not_inserted": "the bump backed the peg's end out of the socket's bore",
-        "not_seated": "the bump backed the peg's end off the pin, still inside the bore",
-    },
-}
-# The appearance draws (attempts' appearance_* columns) the card shows, pooled over a prefix's columns:
-# (column prefix, name, unit, scale to the unit).
-APPEARANCE_RANGES = (
-    ("appearance_camera_shift_m_", "camera shift, each axis", "mm", 1000.0),
-    ("appearance_camera_tilt_deg_", "camera tilt, each axis", "deg", 1.0),
-    ("appearance_light_azimuth_deg_", "light direction, azimuth turn", "deg", 1.0),
-    ("appearance_light_elevation_deg_", "light direction, elevation change", "deg", 1.0),
-    ("appearance_light_scale_", "light intensity factor", "", 1.0),
-    ("appearance_ambient_scale", "ambient light factor", "", 1.0),
-    ("appearance_table_rgb_", "table colour, each channel", "", 1.0),
-)
 # A repository URL the card can link into: http(s), no trailing slash.
 _URL = re.compile(r"^https?://\S+[^/\s]$")
 
@@ -159,33 +90,6 @@ def _split_ranges(info: dict, root: Path) -> list[dict]:
         {"name": name, "span": contract.split_text(r), "start": r.start, "end": r.stop, "n": len(r)}
         for name, r in schema.read_splits(info, root, required=()).items()
     ]
-
-
-def _unit(name: str) -> str:
-    return next((unit for suffix, unit in UNITS if name.endswith(suffix)), "")
-
-
-def _labels(labels: dict | None, task: str, flag_mode: str | None) -> list[dict] | None:
-    """The build's label thresholds that ``task``'s labels read, or None if the build stored none.
-
-    Another task's thresholds are left out, and so are the flag thresholds its flag mode never reads
-    (:data:`FLAG_THRESHOLDS`).
-    """
-    if labels is None:
-        return None
-    others = set(TASK_TOKENS.values()) - {TASK_TOKENS.get(task)}
-    flag = FLAG_THRESHOLDS.get((flag_mode, task))
-    rows = []
-    for name, value in sorted(labels.items()):
-        if any(token in f"_{name}" for token in others):
-            continue
-        if flag is not None and name.startswith("FLAG_") and name not in flag:
-            continue
-        label = next((lab for prefix, lab in LABEL_GROUPS if name.startswith(prefix)), "other")
-        if name in FAILURE_MODE_ONLY.get(task, ()):
-            label = "failure_mode"
-        rows.append({"name": name, "value": value, "unit": _unit(name), "label": label})
-    return rows
 
 
 def _composition(attempts: pd.DataFrame, splits: list[dict]) -> dict:
@@ -269,157 +173,6 @@ def _outcomes(record: dict, attempts: pd.DataFrame | None, path: Path) -> dict |
     return summary
 
 
-def _metric_cell(value: Interval) -> str | None:
-    """A metric with its interval as ``point [low, high]``; None where it is undefined."""
-    point, low, high = value.point, value.ci_low, value.ci_high
-    if point is None:
-        return None
-    if low is None or high is None:
-        return f"{point:.3f}"
-    return f"{point:.3f} [{low:.3f}, {high:.3f}]"
-
-
-def _pct_cell(value: Interval) -> str:
-    """A share with its interval, in percent: ``"3.8% [1.8, 6.2]"``; ``n/a`` where it is undefined."""
-    if value.point is None:
-        return "n/a"
-    if value.ci_low is None or value.ci_high is None:
-        return f"{100 * value.point:.1f}%"
-    return f"{100 * value.point:.1f}% [{100 * value.ci_low:.1f}, {100 * value.ci_high:.1f}]"
-
-
-def _shown(results: Results, root: Path, task: str) -> tuple[list[DatasetResult], set[str]]:
-    """This task's datasets in the results, and the names of those the card shows.
-
-    Of this task's datasets only this root's are shown when the file names it (a study of several
-    seeds or slip), else all of them.
-    """
-    datasets = [d for d in results.datasets if d.task == task]
-    mine = [d.name for d in datasets if Path(d.root).resolve() == root.resolve()]
-    return datasets, set(mine or [d.name for d in datasets])
-
-
-def _labeller(names: set[str]):
-    """A row's detector label: the detector, with its dataset when several datasets are shown."""
-    if len(names) > 1:
-        return lambda e: f"{e.detector} ({e.dataset})"
-    return lambda e: str(e.detector)
-
-
-def _metric_rows(entries: list[TaskEntry], label) -> tuple[list[dict], list[tuple[str, str]]]:
-    """Table rows of every metric, and the columns of the metrics defined in at least one row."""
-    rows = [
-        {"detector": label(e), "cells": {k: _metric_cell(e.aggregated[k]) for k in METRIC_KEYS}}
-        for e in entries
-    ]
-    columns = [(key, metric_label(key)) for key in METRIC_KEYS if any(r["cells"][key] for r in rows)]
-    return rows, columns
-
-
-def _curation_rows(datasets: list[DatasetResult], names: set[str]) -> list[dict]:
-    """Each detector's default cut on the curation scores of every episode (one dataset's, else none).
-
-    The eval's ``curation`` entry of a dataset holds, per detector, its operating points; the one with
-    a ``threshold`` is the default cut (``silentfail filter --threshold``).
-    """
-    shown = [d for d in datasets if d.name in names]
-    if len(shown) != 1 or shown[0].curation is None:
-        return []
-    rows = []
-    for det in shown[0].curation.detectors:
-        point = next((op for op in det.operating_points if op.threshold is not None), None)
-        if point is None:
-            continue
-        rows.append(
-            {
-                "detector": det.detector,
-                "threshold": point.threshold,
-                "n_dropped": point.n_dropped,
-                "fs_before": _pct_cell(point.fs_rate_before),
-                "fs_after": _pct_cell(point.fs_rate_after),
-                "true_lost": point.true_lost,
-                "true_lost_share": _pct_cell(point.true_lost_share),
-                "ece": det.reliability.ece,
-            }
-        )
-    return rows
-
-
-def _result_rows(results: Results, path: Path, root: Path, task: str) -> dict:
-    """Baseline rows for this dataset from an eval results.json.
-
-    Only this task's datasets are shown (:func:`_shown`); the first noise level gives the main table,
-    and every level the noise ladder.
-    """
-    datasets, names = _shown(results, root, task)
-    entries = [e for e in results.per_task if e.dataset in names]
-    sensitivity = [e for e in results.tolerance_sensitivity if e.dataset in names]
-    levels = results.level_names
-    first = levels[0]
-    label = _labeller(names)
-    base = [e for e in entries if e.noise == first]
-    rows, columns = _metric_rows(base, label)
-    ladder, proprio = [], []
-    if len(levels) > 1:
-        for e in base:
-            at = {x.noise: x.aggregated for x in entries if label(x) == label(e)}
-            cells = [_metric_cell(at[level]["fs_recall"]) if level in at else None for level in levels]
-            ladder.append({"detector": label(e), "cells": [c or "n/a" for c in cells]})
-            if e.detector == "proprio":
-                proprio.append(
-                    {"detector": label(e), "first": ladder[-1]["cells"][0], "last": ladder[-1]["cells"][-1]}
-                )
-    n_test = base[0].aggregated.n_test if base else None
-    tolerance = [
-        {
-            "detector": label(e),
-            "scale": e.scale,
-            "n_changed": e.n_changed,
-            "fs_rate_pct": None if e.false_success_rate is None else 100 * e.false_success_rate,
-            "cells": {k: _metric_cell(e.aggregated[k]) for k in SENSITIVITY_METRICS},
-        }
-        for e in sensitivity
-    ]
-    shown = [k for k in SENSITIVITY_METRICS if any(r["cells"][k] for r in tolerance)]
-    for row in tolerance:
-        row["cells"] = [row["cells"][k] or "n/a" for k in shown]
-    return {
-        "curation": _curation_rows(datasets, names),
-        "sensitivity": tolerance,
-        "sensitivity_headers": [metric_label(k) for k in shown],
-        "path": path.name,
-        "rows": rows,
-        "columns": columns,
-        "n_test": n_test,
-        "noise": first,
-        "levels": levels,
-        "ladder": ladder,
-        "proprio_noise": proprio,
-    }
-
-
-def _learned_rows(results: Results, path: Path, root: Path, task: str) -> dict:
-    """The learned baselines for this dataset: the plug-in detectors of a second results.json.
-
-    The plug-ins are the run's ``config.detectors`` (``path/to/file.py:Class``); their rows are those of
-    the run's first noise level, for the datasets :func:`_shown` picks.
-    """
-    _, names = _shown(results, root, task)
-    plugins = results.plugins
-    first = results.first_level
-    base = [e for e in results.entries(first) if e.dataset in names and e.detector in plugins]
-    rows, columns = _metric_rows(base, _labeller(names))
-    for row, e in zip(rows, base, strict=True):
-        row["spec"] = plugins[e.detector]
-    return {
-        "path": f"{path.parent.name}/{path.name}",
-        "rows": rows,
-        "columns": columns,
-        "n_test": base[0].aggregated.n_test if base else None,
-        "noise": first,
-    }
-
-
 def gather(
     root: str | Path,
     results: str | Path | None = None,
@@ -494,12 +247,12 @@ def gather(
         "build": build,
         "perturbation": build.get("perturbation") or {},
         "observed": observed,
-        "labels": _labels(record.labels, task, build.get("flag_mode")),
+        "labels": label_rows(record.labels, task, build.get("flag_mode")),
         "composition": composition,
         "splits": splits,
         "split": {s["name"]: s for s in splits},
-        "results": _result_rows(read_results(results), Path(results), root, task) if results else None,
-        "learned": _learned_rows(read_results(learned), Path(learned), root, task) if learned else None,
+        "results": result_rows(read_results(results), Path(results), root, task) if results else None,
+        "learned": learned_rows(read_results(learned), Path(learned), root, task) if learned else None,
         "outcomes": _outcomes(record.raw, attempts, record.path),
         "mode_descriptions": MODE_DESCRIPTIONS.get(task, {}),
         "links": links(repository),

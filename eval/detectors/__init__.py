@@ -1,7 +1,8 @@
 """False-success detectors: the estimator API, the paper's detectors and the learned baselines.
 
 :mod:`.base` holds the API, :mod:`.paper` the built-in detectors, :mod:`.learned` the torch baselines
-(run as ``--detector eval/detectors/learned.py:CLASS``).
+(run as ``--detector eval/detectors/learned.py:CLASS``), :mod:`.oneclass` the success-only track's
+one-class detectors, fit on true successes alone (docs/tracks.md).
 """
 
 from .base import (
@@ -15,6 +16,12 @@ from .base import (
     uses_seed,
 )
 from .learned import LEARNED_DETECTORS, FrameCNNDetector, TemporalConvDetector
+from .oneclass import (
+    ONE_CLASS_DETECTORS,
+    GaussianForceDetector,
+    GaussianProprioDetector,
+    SequenceAutoencoderDetector,
+)
 from .paper import (
     BUILTIN_DETECTORS,
     EpisodeIndexDetector,
@@ -33,8 +40,12 @@ __all__ = [
     "ForceDetector",
     "FrameCNNDetector",
     "FusedDetector",
+    "GaussianForceDetector",
+    "GaussianProprioDetector",
     "LEARNED_DETECTORS",
+    "ONE_CLASS_DETECTORS",
     "ProprioDetector",
+    "SequenceAutoencoderDetector",
     "TemporalConvDetector",
     "VisionDetector",
     "detector_name",

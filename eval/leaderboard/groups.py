@@ -26,11 +26,17 @@ the previous group's opener. Each entry's own difference against the leader is s
 
 A task is **saturated** (:func:`saturated`) when every entry's balanced-accuracy interval reaches
 1.0: its test set cannot show that any entry falls short of a perfect score.
+
+The same rule ranks the other tracks' tables (eval/leaderboard/track_table.py), each by its own
+metric and paired difference: a :class:`Ranking` names them, and :data:`MAIN_RANKING` is the main
+track's.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -119,15 +125,36 @@ def _equal(a: float, b: float) -> bool:
     return a == b or abs(a - b) <= _EQUAL  # a == b: both undefined (-inf)
 
 
-def _blocks(ordered: list[dict]) -> list[list[dict]]:
-    """Consecutive runs of equal balanced accuracy."""
+def _blocks(ordered: list[dict], metric: str = PRIMARY_METRIC) -> list[list[dict]]:
+    """Consecutive runs of equal ``metric`` (balanced accuracy by default)."""
     blocks: list[list[dict]] = []
     for entry in ordered:
-        if blocks and _equal(_point(entry, PRIMARY_METRIC), _point(blocks[-1][0], PRIMARY_METRIC)):
+        if blocks and _equal(_point(entry, metric), _point(blocks[-1][0], metric)):
             blocks[-1].append(entry)
         else:
             blocks.append([entry])
     return blocks
+
+
+@dataclass(frozen=True)
+class Ranking:
+    """What a table is ranked by.
+
+    Attributes:
+        metric: The ranking metric's key in an entry's ``aggregated`` (higher is better).
+        tiebreak: The key that picks the leader among equal values of ``metric``.
+        difference: ``(a, b, protocol, counts) -> {"point", "ci_low", "ci_high", "separated"}``, the
+            paired bootstrap difference ``a - b`` in ``metric`` (``counts``: the resamples' episode
+            multiplicities, drawn once per task, or None).
+    """
+
+    metric: str
+    tiebreak: str
+    difference: Callable
+
+
+# The main track's: balanced accuracy, AUROC among equals, paired_difference.
+MAIN_RANKING = Ranking(PRIMARY_METRIC, TIEBREAK_METRIC, paired_difference)
 
 
 class Comparisons:
@@ -143,13 +170,19 @@ class Comparisons:
         self.differences: dict[tuple[str, str], dict] = {}
 
 
-def rank_groups(entries: list[dict], protocol: dict, comparisons: Comparisons | None = None) -> list[dict]:
+def rank_groups(
+    entries: list[dict],
+    protocol: dict,
+    comparisons: Comparisons | None = None,
+    ranking: Ranking = MAIN_RANKING,
+) -> list[dict]:
     """One task's entries in rank groups (module docstring).
 
     Args:
         entries: The task's entries, scored on one ground truth, names unique.
         protocol: The bootstrap settings of the entries' intervals, used for the paired differences.
         comparisons: Differences kept from earlier rankings of this task (filled in here); None keeps none.
+        ranking: The metric, tie-break and paired difference to rank by; the main track's by default.
 
     Returns:
         Copies of the entries in listing order (rank, then name), each with ``rank`` (its group's
@@ -164,13 +197,14 @@ def rank_groups(entries: list[dict], protocol: dict, comparisons: Comparisons | 
     """
     ordered = sorted(
         entries,
-        key=lambda e: (-_point(e, PRIMARY_METRIC), -_point(e, TIEBREAK_METRIC), e["submission"]),
+        key=lambda e: (-_point(e, ranking.metric), -_point(e, ranking.tiebreak), e["submission"]),
     )
     if not ordered:
         return []
     leader = ordered[0]
     comparisons = Comparisons() if comparisons is None else comparisons
-    n = len(decisions(leader)[0])
+    # The main track's entries are checked for their records here; a track's difference checks its own.
+    n = len(decisions(leader)[0]) if ranking is MAIN_RANKING else len(leader.get("per_episode") or ())
     draw = (n, protocol["n_resamples"], protocol["random_state"])
     # One set of resamples for every comparison of the task, the draws of the entries' own intervals.
     if draw not in comparisons.counts and n >= 2:
@@ -180,12 +214,12 @@ def rank_groups(entries: list[dict], protocol: dict, comparisons: Comparisons | 
     def versus(a: dict, b: dict) -> dict:
         key = (a["submission"], b["submission"])
         if key not in comparisons.differences:
-            comparisons.differences[key] = paired_difference(a, b, protocol, counts)
+            comparisons.differences[key] = ranking.difference(a, b, protocol, counts)
         return comparisons.differences[key]
 
     placed: list[dict] = []
     opener, number, separated_from = None, 0, None
-    for block in _blocks(ordered):
+    for block in _blocks(ordered, ranking.metric):
         if opener is None or all(versus(e, opener)["separated"] for e in block):
             if opener is not None:
                 separated_from = {"submission": opener["submission"], **versus(block[0], opener)}
@@ -205,26 +239,27 @@ def rank_groups(entries: list[dict], protocol: dict, comparisons: Comparisons | 
     return sorted(placed, key=lambda e: (e["rank"], e["submission"]))
 
 
-def saturated(entries: list[dict]) -> bool:
-    """Whether every entry's balanced-accuracy interval reaches 1.0.
+def saturated(entries: list[dict], metric: str = PRIMARY_METRIC) -> bool:
+    """Whether every entry's interval of ``metric`` (balanced accuracy by default) reaches 1.0.
 
     Then the test set cannot show that any entry falls short of a perfect score. False without entries
     or where an interval is undefined.
     """
-    highs = [(e["aggregated"].get(PRIMARY_METRIC) or {}).get("ci_high") for e in entries]
+    highs = [(e["aggregated"].get(metric) or {}).get("ci_high") for e in entries]
     return bool(highs) and all(h is not None and h >= 1 - _EQUAL for h in highs)
 
 
-def n_perfect(entries: list[dict]) -> int:
-    """How many entries have a balanced accuracy of 1.0."""
-    return sum(_point(e, PRIMARY_METRIC) >= 1 - _EQUAL for e in entries)
+def n_perfect(entries: list[dict], metric: str = PRIMARY_METRIC) -> int:
+    """How many entries have a ``metric`` (balanced accuracy by default) of 1.0."""
+    return sum(_point(e, metric) >= 1 - _EQUAL for e in entries)
 
 
-def n_tied_with_leader(ranked: list[dict]) -> int:
-    """How many entries share the leader's balanced accuracy and AUROC, the leader included.
+def n_tied_with_leader(ranked: list[dict], ranking: Ranking = MAIN_RANKING) -> int:
+    """How many entries share the leader's ranking metric and tie-break, the leader included.
 
     Args:
         ranked: One task's entries as :func:`rank_groups` returns them.
+        ranking: What they were ranked by.
 
     Returns:
         The count; above 1, the leader was picked among them by name (rule 1).
@@ -232,5 +267,5 @@ def n_tied_with_leader(ranked: list[dict]) -> int:
     leader = next((e for e in ranked if e["leader"]), None)
     if leader is None:
         return 0
-    metrics_ = (PRIMARY_METRIC, TIEBREAK_METRIC)
+    metrics_ = (ranking.metric, ranking.tiebreak)
     return sum(all(_equal(_point(e, m), _point(leader, m)) for m in metrics_) for e in ranked)

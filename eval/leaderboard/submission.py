@@ -80,6 +80,10 @@ class ScoreConfig:
         confidence: Confidence level of the intervals, in (0, 1).
         random_state: Seed of the bootstrap.
         answer_key: Answer key written by ``silentfail release``, in place of ``root``.
+        protocol: A track submission's protocol file (``eval/leaderboard/tracks.py``); empty for the
+            main track.
+        train_root: With a success-only protocol and an answer key: the labelled training dataset (a
+            release's ``<repo>_train``) whose calibration set the submission must score.
     """
 
     root: str
@@ -90,6 +94,8 @@ class ScoreConfig:
     confidence: float = 0.95
     random_state: int = 42
     answer_key: str = ""
+    protocol: str = ""
+    train_root: str = ""
 
     def __post_init__(self):
         """Validate values and fill the default name."""
@@ -98,6 +104,8 @@ class ScoreConfig:
                 f"give exactly one of root and answer_key, got root={self.root!r}, "
                 f"answer_key={self.answer_key!r}"
             )
+        if str(self.train_root) and not str(self.protocol):
+            raise ValueError(f"train_root needs a track protocol, got train_root={self.train_root!r}")
         for field_name in ("predictions", "out"):
             if not str(getattr(self, field_name)):
                 raise ValueError(f"{field_name} must be a path, got ''")

@@ -50,6 +50,9 @@ from .submission import (
     score_submission,
 )
 
+# Shared with the tracks' tables; the CLI and the page import them from here, as before.
+from .text import difference_text, scored_on
+
 # Table columns after rank, name and the difference to the leader: result key, header.
 COLUMNS = tuple(
     (key, metric_label(key))
@@ -93,6 +96,9 @@ class LeaderboardConfig:
         n_resamples: Bootstrap resamples every entry must have been scored with.
         confidence: Interval confidence level every entry must have been scored with.
         random_state: Bootstrap seed every entry must have been scored with.
+        train_roots: Labelled training datasets (a release's ``<repo>_train``) of tasks scored with an
+            answer key, whose calibration sets the success-only results are checked against (a
+            root's own train split serves its task).
     """
 
     results: str
@@ -103,13 +109,14 @@ class LeaderboardConfig:
     n_resamples: int = 2000
     confidence: float = 0.95
     random_state: int = 42
+    train_roots: tuple[str, ...] = ()
 
     def __post_init__(self):
         """Validate values."""
         for field_name in ("results", "out"):
             if not str(getattr(self, field_name)):
                 raise ValueError(f"{field_name} must be a path, got ''")
-        for field_name in ("roots", "answer_keys", "truth_from_entries"):
+        for field_name in ("roots", "answer_keys", "truth_from_entries", "train_roots"):
             object.__setattr__(self, field_name, tuple(str(v) for v in getattr(self, field_name)))
         if not self.roots and not self.answer_keys and not self.truth_from_entries:
             raise ValueError("roots, answer_keys or truth_from_entries must name the ground truth, got none")
@@ -173,20 +180,6 @@ def _cell(value: dict | None) -> str:
     return f"{value['point']:.3f} [{value['ci_low']:.3f}, {value['ci_high']:.3f}]"
 
 
-def _signed(value: float) -> str:
-    return f"{value + 0.0:+.3f}"
-
-
-def difference_text(difference: dict | None) -> str:
-    """A paired difference as ``+0.012 [-0.020, +0.041]`` (``n/a`` where undefined)."""
-    if not difference or difference.get("point") is None:
-        return "n/a"
-    if difference.get("ci_low") is None or difference.get("ci_high") is None:
-        return _signed(difference["point"])
-    low, high = _signed(difference["ci_low"]), _signed(difference["ci_high"])
-    return f"{_signed(difference['point'])} [{low}, {high}]"
-
-
 INTRODUCTION = (
     "# Leaderboard: false-success detection",
     "",
@@ -201,35 +194,6 @@ INTRODUCTION = (
     "test set (`<repo>_private_test`, labels withheld); a table scored on a public test split, whose",
     "labels anyone can read or rebuild, is for development and self-scoring.",
 )
-
-
-def scored_on(test_set: str, public_dataset: str = "") -> str:
-    """The line that opens a task's section: the test set its table was scored on.
-
-    Args:
-        test_set: ``"private"``, ``"split"`` or ``"labelled"``
-            (:data:`~silentfail.eval.leaderboard.answer_key.TEST_SETS`).
-        public_dataset: Repo id of the public dataset the episodes are published as, or "" (a labelled
-            dataset's is not shown).
-
-    Raises:
-        ValueError: If ``test_set`` is none of those.
-    """
-    named = f" `{public_dataset}`" if public_dataset else ""
-    if test_set == "private":
-        return f"Scored on **the private test set**{named} (labels withheld)."
-    if test_set == "split":
-        return (
-            f"Scored on **the released test split**{named} (its source dataset is public, with the labels)."
-        )
-    if test_set == "labelled":
-        # Not named: a table from entries that predate the record of their dataset then reads as the one
-        # made with --root, and the task says which dataset.
-        return (
-            "Scored on **the test split of a labelled dataset** (labels public: for development and "
-            "self-scoring)."
-        )
-    raise ValueError(f"test_set must be one of private, split, labelled, got {test_set!r}")
 
 
 def _group_lines(group: list[dict]) -> list[str]:
@@ -323,15 +287,45 @@ def write_leaderboard(config: LeaderboardConfig) -> Path:
         ValueError: As :func:`load_entries`, :func:`recover_truths`, :func:`rescore_entries` and
             :func:`rank`, or if two sources give one task's ground truth.
     """
+    from .track_table import load_track_entries
+
     truths = load_truths(config.roots, config.answer_keys)
-    entries = load_entries(config.results)
+    track_entries = load_track_entries(config.results)
+    # A folder of track results alone is a leaderboard too (the tracks' tables without the main one's).
+    entries = load_entries(config.results, required=not track_entries)
     known = dict(parse_known_fingerprint(item) for item in config.truth_from_entries)
-    for task, split in recover_truths(entries, known, config.results).items():
+    for task, split in recover_truths(entries + track_entries, known, config.results).items():
         if task in truths:
             raise ValueError(f"two ground truths for task {task!r}: {truths[task].source} and the entries'")
         truths[task] = split
-    text = render_markdown(rank(rescore_entries(entries, truths, config.protocol)))
+    text = render_markdown(rank(rescore_entries(entries, truths, config.protocol))) if entries else ""
+    if track_entries:
+        text += ("\n" if text else "") + _render_track_tables(track_entries, truths, config)
     return write_atomic(config.out, text, replace=True)
+
+
+def _render_track_tables(entries: list[dict], truths: dict, config: LeaderboardConfig) -> str:
+    """The tracks' tables of ``entries``, re-scored against ``truths`` (eval/leaderboard/track_table.py).
+
+    The calibration sets come from the roots' and training roots' train splits, read only when a
+    success-only result needs one; where each failure is decided, from the roots.
+    """
+    from ..data.decision import read_decision
+    from .track_table import rank_tracks, render_tracks, rescore_track_entries
+    from .tracks import SUCCESS_ONLY, load_calibration
+
+    calibrations = {}
+    if any(e["track"] == SUCCESS_ONLY for e in entries):
+        for root in (*config.roots, *config.train_roots):
+            calibration = load_calibration(root)
+            calibrations[calibration.task] = calibration
+    decisions = {}
+    for root in config.roots:
+        decision = read_decision(root)
+        if decision:
+            decisions[decision["task"]] = decision
+    rescored = rescore_track_entries(entries, truths, calibrations, config.protocol)
+    return render_tracks(rank_tracks(rescored), decisions)
 
 
 def score_against_leader(config: ScoreConfig, results: str | Path) -> tuple[dict, dict]:

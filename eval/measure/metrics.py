@@ -9,11 +9,15 @@ and a curation filter keeps such an episode. Eval, the leaderboard's scorer and 
 all decide through it. A metric that is undefined on the given episodes (a recall without any
 episode of its class, AUROC on one class) is NaN.
 
-:data:`METRICS` is the registry every table and results file reads: each metric's key in
-results.json, its function, its column label and whether it takes the decision (``"label"``) or ranks
-the scores (``"score"``). :func:`aggregate` computes them all with one bootstrap setting
-(:data:`N_RESAMPLES` resamples by default, for eval and the scorer alike), so one predictions file
-gives one interval wherever it is scored.
+:data:`REGISTRY` is the one registry every table and results file reads: each metric's key in
+results.json, its function, its column label, whether it takes the decision (``"label"``) or ranks
+the scores (``"score"``), and the leaderboard tracks that report it (:data:`TRACKS`). :data:`METRICS`
+is its main-track part, the metrics of Table II and the main leaderboard; :func:`aggregate` computes
+them all with one bootstrap setting (:data:`N_RESAMPLES` resamples by default, for eval and the scorer
+alike), so one predictions file gives one interval wherever it is scored. The other tracks' metrics
+(the false-alarm rate of the success-only track, recall at a false-alarm rate of the early-detection
+track) are entries of the same registry, and :func:`binomial_interval` gives the exact interval of a
+rate at a fixed threshold.
 
 Each metric has a private batched twin over the last axis, which lets :func:`bootstrap_ci` evaluate
 all resamples in one vectorized call.
@@ -110,6 +114,25 @@ def _auroc(y, s, axis=-1):
     return _ratio(rank_sum - n_pos * (n_pos + 1) / 2, n_pos * n_neg)
 
 
+def _false_alarm_rate(y, s, axis=-1):
+    _, tn, fp, _ = _counts(y, s)
+    return _ratio(fp, tn + fp)
+
+
+def _recall_at_false_alarm(y, s, axis=-1, false_alarm=0.1):
+    y, s = np.asarray(y) > 0.5, np.asarray(s, float)
+    order = np.argsort(-s, axis=-1, kind="stable")
+    ys, ss = np.take_along_axis(y, order, -1), np.take_along_axis(s, order, -1)
+    tp, fp = np.cumsum(ys, axis=-1), np.cumsum(~ys, axis=-1)
+    n_pos, n_neg = tp[..., -1:], fp[..., -1:]
+    # Operating points exist only where the threshold separates two distinct scores; flagging nothing
+    # (recall 0) is always one.
+    tie_end = np.concatenate([ss[..., :-1] != ss[..., 1:], np.ones_like(ss[..., :1], bool)], axis=-1)
+    allowed = tie_end & (fp <= false_alarm * n_neg + 1e-9)
+    best = np.where(allowed, tp, 0).max(-1)
+    return np.where((n_pos[..., 0] > 0) & (n_neg[..., 0] > 0), best / np.maximum(n_pos[..., 0], 1), np.nan)
+
+
 def _precision_at_recall(y, s, axis=-1, recall=0.95):
     y, s = np.asarray(y) > 0.5, np.asarray(s, float)
     order = np.argsort(-s, axis=-1, kind="stable")
@@ -170,6 +193,42 @@ def auroc(y_true, score) -> float:
     return float(_auroc(*_check(y_true, score)))
 
 
+def false_alarm_rate(y_true, score_or_pred) -> float:
+    """Share of true successes the detector flags: FP / (FP + TN), one minus true-success recall.
+
+    Args:
+        y_true: (n,) 1 for a false success, 0 for a true success.
+        score_or_pred: (n,) scores decided by :func:`decide`, or 0/1 predictions (a track's own
+            decision at its threshold).
+
+    Returns:
+        The rate in [0, 1]; NaN without any true success.
+    """
+    return float(_false_alarm_rate(*_check(y_true, score_or_pred)))
+
+
+def recall_at_false_alarm(y_true, score, false_alarm: float = 0.1) -> float:
+    """Best false-success recall among thresholds that flag at most ``false_alarm`` of the true successes.
+
+    The operating point a monitor would be run at: its threshold is set so that no more than a share
+    ``false_alarm`` of good episodes raise an alarm, and the recall is what it then catches.
+
+    Args:
+        y_true: (n,) labels, 1 for a false success.
+        score: (n,) scores, higher for a likelier false success (any finite values: only their order counts).
+        false_alarm: Largest allowed false-alarm rate, in [0, 1).
+
+    Returns:
+        Recall in [0, 1]; NaN unless both classes are present.
+
+    Raises:
+        ValueError: If ``false_alarm`` is outside [0, 1).
+    """
+    if not 0 <= false_alarm < 1:
+        raise ValueError(f"false_alarm must be in [0, 1), got {false_alarm!r}")
+    return float(_recall_at_false_alarm(*_check(y_true, score), false_alarm=false_alarm))
+
+
 def precision_at_recall(y_true, score, recall: float = 0.95) -> float:
     """Best precision among thresholds that flag at least ``recall`` of the false successes.
 
@@ -206,6 +265,8 @@ def _label_from_counts(metric: Callable):
             return _ratio(tp + tn, tp + tn + fp + fn)
         if metric is macro_f1:
             return _mean2(_ratio(2 * tp, 2 * tp + fp + fn), _ratio(2 * tn, 2 * tn + fn + fp))
+        if metric is false_alarm_rate:
+            return _ratio(fp, tn + fp)
         return _mean2(_ratio(tp, tp + fn), _ratio(tn, tn + fp))  # balanced accuracy
 
     return from_counts
@@ -240,14 +301,35 @@ def _precision_at_recall_from_counts(y, s, counts, recall=0.95):
     return np.where(n_pos[:, 0] > 0, best, np.nan)
 
 
+def _recall_at_false_alarm_from_counts(y, s, counts, false_alarm=0.1):
+    g_pos, g_neg = _score_groups(y, s, counts, descending=True)
+    tp, fp = np.cumsum(g_pos, axis=1), np.cumsum(g_neg, axis=1)
+    n_pos, n_neg = tp[:, -1], fp[:, -1]
+    # Thresholds sit between distinct scores, as in the plain function; flagging nothing is allowed.
+    allowed = fp <= false_alarm * n_neg[:, None] + 1e-9
+    best = np.where(allowed, tp, 0).max(1)
+    return np.where((n_pos > 0) & (n_neg > 0), best / np.maximum(n_pos, 1), np.nan)
+
+
 # Each metric evaluated on every bootstrap resample at once, from the resamples' multiplicities of
 # the n episodes ((R, n) counts): O(R n) and no (R, n) sort, where the resampled arrays would need one.
 _FROM_COUNTS: dict[Callable, Callable] = {
-    **{m: _label_from_counts(m) for m in (false_success_recall, true_success_recall, accuracy, macro_f1)},
+    **{
+        m: _label_from_counts(m)
+        for m in (false_success_recall, true_success_recall, accuracy, macro_f1, false_alarm_rate)
+    },
     balanced_accuracy: _label_from_counts(balanced_accuracy),
     auroc: _auroc_from_counts,
     precision_at_recall: _precision_at_recall_from_counts,
+    recall_at_false_alarm: _recall_at_false_alarm_from_counts,
 }
+
+# The leaderboard's tracks (eval/leaderboard/tracks.py, docs/tracks.md): the main one (detectors trained
+# on labelled false successes, scoring the finished episode), the success-only one (trained on true
+# successes alone, thresholded by split conformal prediction) and the early-detection one (a score at
+# each prefix of the episode).
+MAIN_TRACK, SUCCESS_ONLY_TRACK, EARLY_TRACK = "main", "success_only", "early_detection"
+TRACKS = (MAIN_TRACK, SUCCESS_ONLY_TRACK, EARLY_TRACK)
 
 
 @dataclass(frozen=True)
@@ -261,6 +343,7 @@ class Metric:
         takes: ``"label"`` for a metric of the decision (:func:`decide`, or a submission's own
             ``predicted_label``), ``"score"`` for one that ranks the scores.
         kwargs: Fixed keyword arguments of ``function``.
+        tracks: The leaderboard tracks (:data:`TRACKS`) that report it.
     """
 
     key: str
@@ -268,27 +351,56 @@ class Metric:
     function: Callable
     takes: str
     kwargs: dict = field(default_factory=dict)
+    tracks: tuple[str, ...] = (MAIN_TRACK,)
 
     def __post_init__(self):
         """Validate values."""
         if self.takes not in ("label", "score"):
             raise ValueError(f"takes must be 'label' or 'score', got {self.takes!r}")
+        if not self.tracks or any(t not in TRACKS for t in self.tracks):
+            raise ValueError(f"tracks must be a non-empty subset of {TRACKS}, got {self.tracks!r}")
 
     def __call__(self, y_true, score_or_pred) -> float:
         """The metric's value on (n,) labels and (n,) scores (or 0/1 predictions)."""
         return self.function(y_true, score_or_pred, **self.kwargs)
 
 
-METRICS: tuple[Metric, ...] = (
+# The early-detection track's operating point: the false-alarm rate its recall is read at.
+EARLY_FALSE_ALARM = 0.1
+REGISTRY: tuple[Metric, ...] = (
     Metric("accuracy", "Accuracy", accuracy, "label"),
-    Metric("fs_recall", "FS recall", false_success_recall, "label"),
+    Metric("fs_recall", "FS recall", false_success_recall, "label", tracks=(MAIN_TRACK, SUCCESS_ONLY_TRACK)),
     Metric("ts_recall", "TS recall", true_success_recall, "label"),
     Metric("macro_f1", "Macro F1", macro_f1, "label"),
     Metric("balanced_accuracy", "Balanced acc.", balanced_accuracy, "label"),
-    Metric("auroc", "AUROC", auroc, "score"),
+    Metric("auroc", "AUROC", auroc, "score", tracks=TRACKS),
     Metric("precision_at_95_recall", "Prec. @ 95% FS recall", precision_at_recall, "score", {"recall": 0.95}),
+    Metric("false_alarm_rate", "False-alarm rate", false_alarm_rate, "label", tracks=(SUCCESS_ONLY_TRACK,)),
+    Metric(
+        "fs_recall_at_10_false_alarm",
+        "FS recall @ 10% false alarms",
+        recall_at_false_alarm,
+        "score",
+        {"false_alarm": EARLY_FALSE_ALARM},
+        tracks=(EARLY_TRACK,),
+    ),
 )
-METRIC_BY_KEY: dict[str, Metric] = {m.key: m for m in METRICS}
+METRIC_BY_KEY: dict[str, Metric] = {m.key: m for m in REGISTRY}
+
+
+def track_metrics(track: str) -> tuple[Metric, ...]:
+    """The registry's metrics that one track reports, in registry order.
+
+    Raises:
+        ValueError: If ``track`` is not one of :data:`TRACKS`.
+    """
+    if track not in TRACKS:
+        raise ValueError(f"track must be one of {TRACKS}, got {track!r}")
+    return tuple(m for m in REGISTRY if track in m.tracks)
+
+
+# The main track's metrics: Table II, the main leaderboard and every results file's ``aggregated``.
+METRICS: tuple[Metric, ...] = track_metrics(MAIN_TRACK)
 METRIC_KEYS: tuple[str, ...] = tuple(m.key for m in METRICS)
 
 
@@ -299,7 +411,7 @@ def metric_label(key: str) -> str:
         ValueError: If ``key`` is not a registered metric.
     """
     if key not in METRIC_BY_KEY:
-        raise ValueError(f"metric must be one of {list(METRIC_KEYS)}, got {key!r}")
+        raise ValueError(f"metric must be one of {list(METRIC_BY_KEY)}, got {key!r}")
     return METRIC_BY_KEY[key].label
 
 
@@ -310,8 +422,9 @@ def aggregate(
     n_resamples: int = N_RESAMPLES,
     confidence: float = CONFIDENCE,
     random_state: int = 42,
+    track: str = MAIN_TRACK,
 ) -> dict:
-    """Every registered metric with its bootstrap interval.
+    """Every registered metric of a track with its bootstrap interval.
 
     Args:
         y_true: (n,) labels, 1 for a false success.
@@ -321,9 +434,10 @@ def aggregate(
         n_resamples: Bootstrap resamples.
         confidence: Confidence level in (0, 1).
         random_state: Seed of the resampling.
+        track: Whose metrics (:func:`track_metrics`); the main track's are :data:`METRICS`.
 
     Returns:
-        ``{key: {"point", "ci_low", "ci_high"}}`` for every metric of :data:`METRICS` (NaN where
+        ``{key: {"point", "ci_low", "ci_high"}}`` for every metric of the track (NaN where
         undefined), plus ``n_test`` and ``n_false_success``.
     """
     y = np.asarray(y_true)
@@ -331,7 +445,7 @@ def aggregate(
     out: dict = {"n_test": int(len(y)), "n_false_success": int(np.sum(y))}
     # Every metric sees the same resamples (bootstrap_ci draws them from the same seed); drawn once.
     counts = resample_counts(len(y), n_resamples, random_state) if len(y) >= 2 else None
-    for m in METRICS:
+    for m in track_metrics(track):
         point, low, high = bootstrap_ci(
             m.function,
             y,
@@ -441,6 +555,39 @@ def percentile_interval(values, point: float, confidence: float = CONFIDENCE) ->
     tail = (1 - confidence) / 2
     low, high = np.quantile(values, [tail, 1 - tail])
     return float(min(low, point)), float(max(high, point))
+
+
+def binomial_interval(k: int, n: int, confidence: float = CONFIDENCE) -> tuple[float, float]:
+    """The exact (Clopper-Pearson) interval of a rate of ``k`` events in ``n`` trials.
+
+    The interval of a rate at a fixed threshold, such as the false-alarm rate of a conformal threshold
+    on the test split's true successes: each of the ``n`` episodes is flagged or not, independently
+    given the threshold, so the count is binomial. Exact rather than bootstrapped, because the rates
+    of interest sit near 0, where a percentile bootstrap of a few events collapses to a point.
+
+    Args:
+        k: Events (flagged episodes), 0 <= k <= n.
+        n: Trials (episodes).
+        confidence: Confidence level in (0, 1).
+
+    Returns:
+        ``(low, high)`` in [0, 1]; NaN for ``n == 0``.
+
+    Raises:
+        ValueError: If ``k``, ``n`` are not counts with ``0 <= k <= n`` or ``confidence`` is outside (0, 1).
+    """
+    from scipy.stats import beta
+
+    if isinstance(k, bool) or isinstance(n, bool) or int(k) != k or int(n) != n or not 0 <= k <= n:
+        raise ValueError(f"k and n must be counts with 0 <= k <= n, got {k!r} and {n!r}")
+    if not 0 < confidence < 1:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence!r}")
+    if n == 0:
+        return math.nan, math.nan
+    tail = (1 - confidence) / 2
+    low = 0.0 if k == 0 else float(beta.ppf(tail, k, n - k + 1))
+    high = 1.0 if k == n else float(beta.ppf(1 - tail, k + 1, n - k))
+    return low, high
 
 
 def cohens_d(a, b) -> float:

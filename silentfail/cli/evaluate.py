@@ -12,7 +12,14 @@ Usage examples::
     # Labels re-derived at 10% stricter and looser tolerances instead of the default 0.8 and 1.25
     silentfail eval --root datasets/insertion --tolerance-scales 0.9,1.1 --out outputs/tolerance
 
-Writes ``OUT/results.json``, ``OUT/report.md``, ``OUT/predictions/*.csv`` (test split),
+    # The success-only and early-detection tracks' baselines on every regime, scored and tabled
+    silentfail tracks --root datasets/transfer --root datasets/insertion --root datasets/insertion_bump \
+        --out outputs/tracks
+
+``silentfail tracks`` writes ``OUT/tracks.md`` (both tracks' tables per regime), ``OUT/tracks.json``
+and the scored baseline entries ``OUT/entries/*.json`` (docs/tracks.md).
+
+``silentfail eval`` writes ``OUT/results.json``, ``OUT/report.md``, ``OUT/predictions/*.csv`` (test split),
 ``OUT/curation/*.csv`` (out-of-fold calibrated scores for every episode, with their fold: what
 ``silentfail filter`` takes), ``OUT/fig*.png`` and, for
 datasets that publish ``gt_criteria``, the tolerance-sensitivity table and ``OUT/frame_*.png``;
@@ -94,6 +101,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     parser.add_argument("--overwrite", action="store_true", help="replace results already in OUT")
     parser.set_defaults(func=run_eval)
     register_verify(subparsers)  # `silentfail verify`, whose preflight eval runs first
+    register_tracks(subparsers)  # `silentfail tracks`, the leaderboard's extra tracks
     return parser
 
 
@@ -192,3 +200,82 @@ def run_verify(args: argparse.Namespace) -> int:
             info = read_info(root)
             print(f"{root}: ok ({info['total_episodes']} episodes, {info.get('total_frames')} frames)")
     return 1 if bad else 0
+
+
+def register_tracks(subparsers) -> argparse.ArgumentParser:
+    """Add the ``tracks`` subcommand: the success-only and early-detection tracks' baselines."""
+    from silentfail.eval.measure.metrics import N_RESAMPLES
+
+    parser = subparsers.add_parser(
+        "tracks",
+        help="run, score and table the success-only and early-detection tracks' baselines",
+        description="Run the success-only and early-detection tracks' baselines on each regime, score them "
+        "with the leaderboard's scorer and write their tables: OUT/tracks.md, OUT/tracks.json, "
+        "OUT/entries/*.json (docs/tracks.md).",
+    )
+    parser.add_argument(
+        "--root",
+        action="append",
+        required=True,
+        metavar="DIR",
+        help="dataset root, one per regime (repeatable)",
+    )
+    parser.add_argument("--out", required=True, metavar="OUT", help="output directory")
+    parser.add_argument(
+        "--one-class",
+        action="append",
+        default=[],
+        metavar="FILE.py:CLASS",
+        help="an extra success-only detector: fit(episodes), score_samples(episodes) (repeatable)",
+    )
+    parser.add_argument(
+        "--detector",
+        action="append",
+        default=[],
+        metavar="FILE.py:CLASS",
+        help="an extra early-detection detector, fit and scored at every prefix (repeatable)",
+    )
+    parser.add_argument(
+        "--no-learned", action="store_true", help="skip the learned baselines (the autoencoder and the TCN)"
+    )
+    parser.add_argument("--seed", type=int, default=42, help="detector seed and bootstrap seed (default: 42)")
+    parser.add_argument(
+        "--n-bootstrap", type=int, default=N_RESAMPLES, help="bootstrap resamples (default: %(default)s)"
+    )
+    parser.add_argument("--overwrite", action="store_true", help="replace an earlier run in OUT")
+    parser.set_defaults(func=run_tracks)
+    return parser
+
+
+def run_tracks(args: argparse.Namespace) -> int:
+    """Build a ``TracksConfig``, run it, print one JSON line with the outputs.
+
+    Returns:
+        0 on success (errors propagate as exceptions to ``cli.main``).
+    """
+    import json
+    from pathlib import Path
+
+    from silentfail.eval.tracks.run import TracksConfig
+    from silentfail.eval.tracks.run import run_tracks as run
+
+    cfg = TracksConfig(
+        roots=tuple(args.root),
+        out=args.out,
+        one_class=tuple(args.one_class),
+        detectors=tuple(args.detector),
+        learned=not args.no_learned,
+        seed=args.seed,
+        n_bootstrap=args.n_bootstrap,
+        overwrite=args.overwrite,
+    )
+    record = run(cfg)
+    out = Path(cfg.out)
+    summary = {
+        "tables": str(out / "tracks.md"),
+        "record": str(out / "tracks.json"),
+        "entries": len(record["entries"]),
+        "seconds": round(record["seconds"], 1),
+    }
+    print(json.dumps(summary))
+    return 0

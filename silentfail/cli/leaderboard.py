@@ -12,7 +12,12 @@ Usage examples::
     silentfail score --root data/transfer --predictions mydet_transfer.csv --out mydet_transfer.json \
         --results eval/leaderboard/entries
 
-    # Re-score every result in a directory against its task's ground truth, and rank them.
+    # A track submission (success-only or early detection): the predictions and their protocol.
+    silentfail score --root data/insertion --predictions mydet_insertion_early.csv \
+        --protocol mydet_protocol.json --out results/mydet_insertion_early.json
+
+    # Re-score every result in a directory against its task's ground truth, and rank them (the tracks'
+    # results, if any, get their own tables after the main track's).
     silentfail leaderboard --root data/transfer --root data/insertion --results results --out leaderboard.md
 
     # ... without the datasets: each task's truth rebuilt from its entries' own labels, accepted only at
@@ -61,6 +66,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         default="",
         help="directory of leaderboard entries: also print the paired difference against its current leader",
     )
+    score.add_argument(
+        "--protocol",
+        default="",
+        metavar="PROTOCOL.json",
+        help="a track submission's protocol (success-only or early detection; docs/tracks.md)",
+    )
+    score.add_argument(
+        "--train-root",
+        default="",
+        metavar="DIR",
+        help="with --answer-key and a success-only protocol: the labelled training dataset (a release's "
+        "<repo>_train) that defines the calibration set",
+    )
     score.set_defaults(func=run_score)
 
     board = subparsers.add_parser(
@@ -81,6 +99,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="TASK=FINGERPRINT",
         help="rebuild TASK's ground truth from its entries' labels, accepted only at this fingerprint "
         "(at least 12 hex digits, from a table made with --root) (repeatable)",
+    )
+    board.add_argument(
+        "--train-root",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="labelled training dataset of a task scored with --answer-key, for its success-only results' "
+        "calibration set (repeatable)",
     )
     board.set_defaults(func=run_leaderboard)
 
@@ -150,8 +176,9 @@ def run_score(args: argparse.Namespace) -> int:
     from silentfail.eval.leaderboard.submission import ScoreConfig, score_submission
     from silentfail.eval.leaderboard.table import score_against_leader
 
-    if args.root:
-        preflight(args.root)  # one line naming the first missing or unreadable file
+    for root in (args.root, args.train_root):
+        if root:
+            preflight(root)  # one line naming the first missing or unreadable file
     config = ScoreConfig(
         root=args.root,
         answer_key=args.answer_key,
@@ -160,7 +187,11 @@ def run_score(args: argparse.Namespace) -> int:
         name=args.name,
         n_resamples=args.n_resamples,
         random_state=args.random_state,
+        protocol=args.protocol,
+        train_root=args.train_root,
     )
+    if config.protocol:
+        return _score_track(config, args.results)
     if args.results:
         result, placing = score_against_leader(config, args.results)
     else:
@@ -174,11 +205,33 @@ def run_score(args: argparse.Namespace) -> int:
     return 0
 
 
+def _score_track(config, results: str) -> int:
+    """Score a track submission; print its headline numbers and the result path."""
+    from silentfail.eval.leaderboard.track_scoring import alpha_key, score_track_submission
+    from silentfail.eval.leaderboard.track_table import RANK_ALPHA, RANKINGS
+
+    if results:
+        raise ValueError(
+            "--results places a main-track submission; rank a track's with `silentfail leaderboard`"
+        )
+    result = score_track_submission(config)
+    metric = RANKINGS[result["track"]].metric
+    value = result["aggregated"][metric]["point"]
+    point = "n/a" if value is None else f"{value:.3f}"
+    extra = ""
+    if result["track"] == "success_only":
+        far = result["aggregated"][alpha_key("false_alarm_rate", RANK_ALPHA)]["point"]
+        extra = f" (false-alarm rate {'n/a' if far is None else f'{far:.3f}'} on the test true successes)"
+    where = f"{result['submission']} ({result['task']}, {result['track']})"
+    print(f"{where}: {metric} {point}{extra}; wrote {config.out}")
+    return 0
+
+
 def run_leaderboard(args: argparse.Namespace) -> int:
     """Re-score and rank the results in a directory and write the Markdown leaderboard."""
     from silentfail.eval.leaderboard.table import LeaderboardConfig, write_leaderboard
 
-    for root in args.root:
+    for root in (*args.root, *args.train_root):
         preflight(root)
     config = LeaderboardConfig(
         results=args.results,
@@ -186,6 +239,7 @@ def run_leaderboard(args: argparse.Namespace) -> int:
         roots=tuple(args.root),
         answer_keys=tuple(args.answer_key),
         truth_from_entries=tuple(args.truth_from_entries),
+        train_roots=tuple(args.train_root),
     )
     out = write_leaderboard(config)
     print(f"wrote {out}")

@@ -160,3 +160,35 @@ def test_decision_rule_is_strictly_above_the_threshold():
     assert set(metrics.METRIC_KEYS) <= set(agg) and metrics.metric_label("auroc") == "AUROC"
     with pytest.raises(ValueError, match="metric must be one of"):
         metrics.metric_label("f2")
+
+
+def test_track_metrics_are_entries_of_the_one_registry():
+    """The tracks' metrics live in the registry beside the main ones; METRICS stays the main track's."""
+    assert [m.key for m in metrics.track_metrics("success_only")] == [
+        "fs_recall",
+        "auroc",
+        "false_alarm_rate",
+    ]
+    assert [m.key for m in metrics.track_metrics("early_detection")] == [
+        "auroc",
+        "fs_recall_at_10_false_alarm",
+    ]
+    assert metrics.track_metrics("main") == metrics.METRICS and "false_alarm_rate" not in metrics.METRIC_KEYS
+    assert metrics.metric_label("false_alarm_rate") == "False-alarm rate"
+    with pytest.raises(ValueError, match="track must be one of"):
+        metrics.track_metrics("nightly")
+    with pytest.raises(ValueError, match="tracks must be a non-empty subset"):
+        metrics.Metric("x", "X", metrics.accuracy, "label", tracks=("nightly",))
+
+
+def test_false_alarm_rate_hand_checked_and_bootstrapped():
+    """FP / (FP + TN) on the five-episode example (one of two true successes flagged); its vectorized
+    bootstrap equals the plain one."""
+    assert metrics.false_alarm_rate(Y, S) == pytest.approx(1 / 2)
+    assert metrics.false_alarm_rate(Y, S) == pytest.approx(1 - metrics.true_success_recall(Y, S))
+    assert math.isnan(metrics.false_alarm_rate([1, 1], [0.9, 0.1]))
+    rng = np.random.default_rng(4)
+    y, s = rng.integers(0, 2, 50), rng.random(50)
+    fast = metrics.bootstrap_ci(metrics.false_alarm_rate, y, s, n_resamples=200)
+    slow = metrics.bootstrap_ci(lambda a, b: metrics.false_alarm_rate(a, b), y, s, n_resamples=200)
+    np.testing.assert_allclose(fast, slow)

@@ -2,22 +2,33 @@
 
 From one silentfail dataset (every episode flagged a success by the robot's check) the study makes
 three training sets: **all flagged** (the dataset as recorded), **filtered** (the episodes that
-``silentfail filter`` keeps under a detector's curation scores) and **true successes only** (the
-episodes whose ``gt_success`` holds, an oracle curator). It trains ACT on each with ``lerobot-train``
-(same seed, steps, batch and policy settings), evaluates each with ``lerobot-eval`` in the testbed's
-environment (``--env.type=silentfail``) on the same held-out attempts, and reports the success rates
-(``gt_success`` of the closed-loop episodes) with 95% Wilson intervals side by side.
+``silentfail filter`` keeps under a detector's curation scores, decided by the same
+:func:`silentfail.dataset_card.filter.plan_filter`, without writing a copy) and **true successes only**
+(the episodes whose ``gt_success`` holds, an oracle curator). It trains ACT on each with
+``lerobot-train`` (same seed, steps, batch and policy settings), evaluates each with ``lerobot-eval``
+in the testbed's environment (``--env.type=silentfail``) on the same held-out attempts (episode ``k``
+is attempt ``--eval-seed + k``, the same initial state for every policy), records every policy's
+outcome on every attempt, and reports:
+
+* each policy's success rate (``gt_success`` of the closed-loop episodes) with its 95% Wilson interval;
+* paired against all flagged, on the same attempts: the discordant counts (``b``: all flagged
+  succeeded and this one failed; ``c``: the reverse), McNemar's exact test on them, how many
+  evaluation episodes would put the observed paired difference 1.96 standard errors from zero, and
+  the power the study had to detect a ``--power-delta`` change in success rate at its size.
+
+``--curve-every N`` also saves a checkpoint every N steps and evaluates each on the first
+``--curve-episodes`` held-out attempts: a learning curve of closed-loop success against steps.
 
 Usage (a small study on CPU; every size is a knob)::
 
     PYTHONPATH=. nice -n 15 .venv/bin/python tests/benchmarks/downstream.py \
-        --root /tmp/ds/transfer_96 --out /tmp/downstream --steps 200 --eval-episodes 20 \
-        --policy-arg=--policy.dim_model=128 --policy-arg=--policy.chunk_size=50 \
+        --root /tmp/ds/transfer_96 --out /tmp/downstream --steps 2000 --eval-episodes 100 \
+        --policy-arg=--policy.dim_model=256 --policy-arg=--policy.chunk_size=50 \
         --policy-arg=--policy.n_action_steps=50
 
-    # At full size on a GPU machine: the dataset at 480x640, lerobot's ACT defaults
-    python tests/benchmarks/downstream.py --root datasets/transfer --out out/downstream \
-        --steps 100000 --eval-episodes 200 --device cuda
+    # At full size on a GPU machine: lerobot's ACT defaults (tests/benchmarks/downstream_gpu.sh)
+    python tests/benchmarks/downstream.py --root datasets/transfer_96 --out out/downstream \
+        --steps 20000 --eval-episodes 100 --device cuda --eval-device cpu
 
 Curation scores come from ``--scores`` (an ``episode_index,score`` file) or, by default, from
 ``silentfail eval --curation-folds`` run on the dataset (``OUT/eval/curation/<task>_<detector>.csv``:
@@ -36,7 +47,10 @@ import platform
 import subprocess
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+
+from paired_stats import REFERENCE, episodes_to_separate, paired_table, wilson  # this script's folder
 
 from silentfail.builder.env.replay import env_config_of_build
 from silentfail.eval.data.schema import read_parquet
@@ -44,28 +58,6 @@ from silentfail.eval.data.schema import read_parquet
 REPO = Path(__file__).resolve().parents[2]
 BIN = Path(sys.executable).parent
 SETS = ("all_flagged", "true_success", "filtered")
-Z_95 = 1.959963984540054
-
-
-def wilson(successes: int, n: int, z: float = Z_95) -> tuple[float, float]:
-    """The Wilson score interval of a binomial proportion (95% by default)."""
-    if n == 0:
-        return (0.0, 1.0)
-    p = successes / n
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return (max(0.0, centre - half), min(1.0, centre + half))
-
-
-def episodes_to_separate(p1: float, p2: float, z: float = Z_95) -> int:
-    """Evaluation episodes per policy at which 95% intervals around ``p1`` and ``p2`` stop overlapping.
-
-    Uses the normal half-width ``z * sqrt(p (1 - p) / n)`` of each; 0 if the rates are equal.
-    """
-    if p1 == p2:
-        return 0
-    spread = math.sqrt(p1 * (1 - p1)) + math.sqrt(p2 * (1 - p2))
-    return math.ceil((z * spread / abs(p1 - p2)) ** 2)
 
 
 # Threads per training or evaluation process (--threads): on a shared CPU one OpenMP thread is several
@@ -109,26 +101,46 @@ def _curation_scores(args, root: Path, task: str, out: Path) -> Path:
     eval_out = out / "eval"
     scores = eval_out / "curation" / f"{task}_{args.detector}.csv"
     if not scores.is_file():
-        command = [
-            sys.executable,
-            "-m",
-            "silentfail.cli.main",
-            "eval",
-            "--root",
-            str(root),
-            "--out",
-            str(eval_out),
-        ]
-        command += ["--noise", "clean", "--no-figures", "--overwrite", "--curation-folds", str(args.folds)]
-        command += ["--n-bootstrap", "200", "--tolerance-scales", ""]
+        command = [sys.executable, "-m", "silentfail.cli.main", "eval", "--root", str(root)]
+        command += ["--out", str(eval_out), "--noise", "clean", "--no-figures", "--overwrite"]
+        command += ["--curation-folds", str(args.folds), "--n-bootstrap", "200", "--tolerance-scales", ""]
         _run(command, out / "silentfail.eval.log")
     if not scores.is_file():
         raise FileNotFoundError(f"silentfail eval wrote no curation scores at {scores}")
     return scores
 
 
+def filtered_episodes(args, root: Path, scores: Path) -> tuple[list[int], list[str]]:
+    """The source episodes ``silentfail filter`` keeps at the study's cut, and its description of the cut.
+
+    The same :func:`plan_filter` the CLI runs, without writing the filtered copy. A cut that removes
+    nothing keeps every episode.
+    """
+    from silentfail.dataset_card.filter import FilterConfig, describe, plan_filter, read_scores, select
+
+    config = FilterConfig(
+        root=str(root),
+        predictions=str(scores),
+        out=str(Path(args.out).absolute() / "filtered_dataset_not_written"),
+        threshold=None if args.drop_fraction else args.threshold,
+        drop_fraction=args.drop_fraction or None,
+    )
+    predictions = read_scores(scores)
+    removed, _ = select(
+        predictions["episode_index"].to_numpy(),
+        predictions["score"].to_numpy(),
+        config.threshold,
+        config.drop_fraction,
+    )
+    if not removed.any():
+        every = [int(e) for e in predictions["episode_index"]]
+        return every, [f"{root}: {config.operating_point} holds for no episode; the filter keeps all"]
+    plan = plan_filter(config)
+    return plan.kept, describe(config, plan)
+
+
 def training_sets(args, root: Path, task: str, out: Path) -> dict:
-    """The episode lists of the three training sets (None: every episode), stored in OUT/sets.json."""
+    """The episode lists of the training sets in ``args.sets``, stored in OUT/sets.json."""
     path = out / "sets.json"
     if path.is_file():
         return json.loads(path.read_text())
@@ -136,30 +148,11 @@ def training_sets(args, root: Path, task: str, out: Path) -> dict:
     kept = attempts[attempts["kept"]].sort_values("episode_index")
     every = [int(e) for e in kept["episode_index"]]
     true = [int(e) for e in kept.loc[kept["gt_success"].astype(bool), "episode_index"]]
-    scores = _curation_scores(args, root, task, out)
-    command = [
-        sys.executable,
-        "-m",
-        "silentfail.cli.main",
-        "filter",
-        "--root",
-        str(root),
-        "--predictions",
-        str(scores),
-    ]
-    command += ["--out", str(out / "filtered_dataset")]
-    command += ["--drop-fraction", str(args.drop_fraction)] if args.drop_fraction else []
-    command += ["--threshold", str(args.threshold)] if not args.drop_fraction else []
-    log = out / "filter.log"
-    _run(command, log)
-    filtered = json.loads(log.read_text().strip().splitlines()[-1])
-    sets = {
-        "all_flagged": every,
-        "filtered": [int(e) for e in filtered],
-        "true_success": true,
-        "scores": str(scores),
-        "filter_log": log.read_text(),
-    }
+    sets = {"all_flagged": every, "true_success": true, "scores": None, "filter": []}
+    if "filtered" in args.sets.split(","):
+        scores = _curation_scores(args, root, task, out)
+        sets["filtered"], sets["filter"] = filtered_episodes(args, root, scores)
+        sets["scores"] = str(scores)
     path.write_text(json.dumps(sets))
     return sets
 
@@ -180,7 +173,7 @@ def train(args, root: Path, repo_id: str, episodes: list[int], every: list[int],
         f"--batch_size={args.batch_size}",
         f"--seed={args.seed}",
         f"--num_workers={args.num_workers}",
-        f"--save_freq={args.steps}",
+        f"--save_freq={args.curve_every or args.steps}",
         f"--log_freq={max(1, args.steps // 20)}",
         "--wandb.enable=false",
         f"--output_dir={out / 'train'}",
@@ -192,15 +185,19 @@ def train(args, root: Path, repo_id: str, episodes: list[int], every: list[int],
     return model
 
 
-def evaluate(args, build: dict, image_size: str, model: Path, out: Path) -> dict:
-    """lerobot-eval of ``model`` in the environment on the held-out attempts; its eval_info.json."""
-    info = out / "eval" / "eval_info.json"
+def evaluate(args, build: dict, image_size: str, model: Path, out: Path, n_episodes: int) -> dict:
+    """lerobot-eval of ``model`` on held-out attempts ``eval_seed .. eval_seed + n_episodes - 1``.
+
+    Returns:
+        ``attempts`` and ``outcomes`` (one bool each, in attempt order), and ``eval_s_per_episode``.
+    """
+    info = out / "eval_info.json"
     if not info.is_file():
         preset = env_config_of_build(build["root_used"]).preset
         command = [
             str(BIN / "lerobot-eval"),
             f"--policy.path={model}",
-            f"--policy.device={args.device}",
+            f"--policy.device={args.eval_device or args.device}",
             "--env.type=silentfail",
             "--env.discover_packages_path=silentfail.builder.env",
             f"--env.task={build['task']}",
@@ -208,16 +205,66 @@ def evaluate(args, build: dict, image_size: str, model: Path, out: Path) -> dict
             f"--env.preset={preset}",
             f"--env.flag_mode={build['flag_mode']}",
             f"--env.image_size={image_size}",
-            f"--eval.n_episodes={args.eval_episodes}",
+            f"--eval.n_episodes={n_episodes}",
             f"--eval.batch_size={args.eval_batch_size}",
             f"--seed={args.eval_seed}",
-            f"--output_dir={out / 'eval'}",
+            f"--output_dir={out}",
         ]
-        _run(command, out / "silentfail.eval.log")
-    return json.loads(info.read_text())
+        _run(command, out.parent / f"{out.name}.log")
+    result = json.loads(info.read_text())
+    # lerobot-eval seeds batch i's environment j with seed + i * batch_size + j and lists the
+    # outcomes in that order, so outcome k is attempt eval_seed + k for every batch size.
+    outcomes = [bool(s) for s in result["per_task"][0]["metrics"]["successes"]][:n_episodes]
+    return {
+        "attempts": [args.eval_seed + k for k in range(len(outcomes))],
+        "outcomes": outcomes,
+        "eval_s_per_episode": result["overall"].get("eval_ep_s"),
+    }
 
 
-def main() -> None:
+def learning_curve(args, build: dict, image_size: str, out: Path, final: dict) -> list[dict]:
+    """Closed-loop success of every saved checkpoint on the first ``curve_episodes`` attempts.
+
+    The last point is the final policy's first ``curve_episodes`` outcomes of the main evaluation
+    (the same attempts).
+    """
+    points = []
+    checkpoints = out / "train" / "checkpoints"
+    for step in range(args.curve_every, args.steps, args.curve_every):
+        model = checkpoints / f"{step:06d}" / "pretrained_model"
+        if not model.is_dir():
+            raise FileNotFoundError(f"no checkpoint at {model}")
+        result = evaluate(args, build, image_size, model, out / f"eval_step{step:06d}", args.curve_episodes)
+        points.append({"step": step, **result})
+    points.append({"step": args.steps, **final, "outcomes": final["outcomes"][: args.curve_episodes]})
+    for point in points:
+        k, n = sum(point["outcomes"]), len(point["outcomes"])
+        point.update(successes=k, n=n, wilson_95=list(wilson(k, n)))
+    return points
+
+
+def run_set(args, root: Path, build: dict, image_size: str, sets: dict, name: str, gt: dict) -> dict:
+    """Train and evaluate one training set; its row, with per-attempt outcomes."""
+    episodes = sets[name]
+    out = Path(args.out).absolute() / name
+    start = time.perf_counter()
+    model = train(args, root, build["repo_id"], episodes, sets["all_flagged"], out)
+    trained_s = time.perf_counter() - start
+    result = evaluate(args, build, image_size, model, out / "eval", args.eval_episodes)
+    row = {
+        "set": name,
+        "train_episodes": len(episodes),
+        "train_false_successes": sum(not gt[e] for e in episodes),
+        **result,
+        "train_s_this_run": trained_s,
+    }
+    if args.curve_every:
+        row["curve"] = learning_curve(args, build, image_size, out, result)
+    return row
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The study's knobs."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--root", required=True, help="silentfail dataset root (read only)")
     parser.add_argument("--out", required=True, help="study directory (created; resumed if it exists)")
@@ -230,13 +277,23 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--seed", type=int, default=0, help="training seed, the same for all three")
     parser.add_argument("--num-workers", type=int, default=0, help="dataloader workers")
-    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--device", default="cpu", help="training device (and evaluation's by default)")
+    parser.add_argument("--eval-device", default="", help="evaluation's policy device (default: --device)")
     parser.add_argument("--threads", type=int, default=1, help="OpenMP threads per lerobot process")
-    parser.add_argument("--eval-episodes", type=int, default=20, help="closed-loop episodes per policy")
-    parser.add_argument("--eval-batch-size", type=int, default=1, help="environments in parallel")
+    parser.add_argument("--eval-episodes", type=int, default=100, help="closed-loop episodes per policy")
+    parser.add_argument(
+        "--eval-batch-size",
+        type=int,
+        default=1,
+        help="environments per lerobot-eval (above 1, lerobot runs each in a subprocess)",
+    )
+    parser.add_argument("--jobs", type=int, default=1, help="training sets trained and evaluated at once")
     parser.add_argument(
         "--eval-seed", type=int, default=100000, help="first held-out attempt index (the build's seed)"
     )
+    parser.add_argument("--power-delta", type=float, default=0.2, help="success-rate change for the power")
+    parser.add_argument("--curve-every", type=int, default=0, help="checkpoint and evaluate every N steps")
+    parser.add_argument("--curve-episodes", type=int, default=20, help="episodes per learning-curve point")
     parser.add_argument(
         "--policy-arg",
         action="append",
@@ -244,7 +301,20 @@ def main() -> None:
         help="extra lerobot-train argument, e.g. --policy.dim_model=128",
     )
     parser.add_argument("--sets", default=",".join(SETS), help="comma-separated subset of " + ",".join(SETS))
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
+    names = args.sets.split(",")
+    if any(n not in SETS for n in names) or len(set(names)) != len(names):
+        parser.error(f"--sets must name distinct sets of {SETS}, got {args.sets!r}")
+    if min(args.eval_episodes, args.steps, args.jobs, args.eval_batch_size) < 1:
+        parser.error("--eval-episodes, --steps, --jobs and --eval-batch-size must be >= 1")
+    if args.curve_every and (args.curve_every >= args.steps or args.curve_episodes > args.eval_episodes):
+        parser.error("--curve-every must be < --steps, and --curve-episodes <= --eval-episodes")
+    return args
+
+
+def main(argv: list[str] | None = None) -> dict:
+    """Run the study; writes OUT/downstream.json and OUT/downstream.md and returns the summary."""
+    args = parse_args(argv)
     THREADS["n"] = args.threads
     root, out = Path(args.root).absolute(), Path(args.out).absolute()
     build = {**_build_config(root), "root_used": str(root)}
@@ -255,82 +325,101 @@ def main() -> None:
     if args.eval_seed <= int(attempts["attempt_index"].max()):
         raise SystemExit(f"downstream: error: --eval-seed {args.eval_seed} overlaps the dataset's attempts")
     out.mkdir(parents=True, exist_ok=True)
-    task, repo_id = build["task"], build["repo_id"]
-    sets = training_sets(args, root, task, out)
+    sets = training_sets(args, root, build["task"], out)
     kept = attempts[attempts["kept"]]
     gt = dict(zip(kept["episode_index"].astype(int), kept["gt_success"].astype(bool), strict=True))
-    rows = []
-    for name in args.sets.split(","):
-        if name not in SETS:
-            raise SystemExit(f"downstream: error: --sets must name {SETS}, got {name!r}")
-        episodes = sets[name]
-        # A set with the episodes of one already run (a perfect filter keeps exactly the true
-        # successes) would train the same policy again: its row is that one's.
-        same = [r for r in rows if sorted(sets[r["set"]]) == sorted(episodes)]
-        if same:
-            rows.append({**same[0], "set": name, "same_episodes_as": same[0]["set"]})
-            continue
-        start = time.perf_counter()
-        model = train(args, root, repo_id, episodes, sets["all_flagged"], out / name)
-        trained_s = time.perf_counter() - start
-        result = evaluate(args, build, image_size, model, out / name)
-        successes = [bool(s) for s in result["per_task"][0]["metrics"]["successes"]]
-        k, n = sum(successes), len(successes)
-        low, high = wilson(k, n)
-        rows.append(
-            {
-                "set": name,
-                "train_episodes": len(episodes),
-                "train_false_successes": sum(not gt[e] for e in episodes),
-                "eval_successes": k,
-                "eval_episodes": n,
-                "success_rate": k / n if n else float("nan"),
-                "wilson_95": [low, high],
-                "train_s_this_run": trained_s,
-                "eval_s_per_episode": result["overall"].get("eval_ep_s"),
-            }
-        )
-    rates = [r["success_rate"] for r in rows]
+    # A set with the episodes of one listed before it (a perfect filter keeps exactly the true
+    # successes) would train the same policy again: its row is that one's.
+    names = args.sets.split(",")
+    same_as = {}
+    for i, name in enumerate(names):
+        earlier = [n for n in names[:i] if n not in same_as and sorted(sets[n]) == sorted(sets[name])]
+        if earlier:
+            same_as[name] = earlier[0]
+    distinct = [n for n in names if n not in same_as]
+    # --jobs > 1 trains and evaluates that many sets at once (each in its own lerobot processes).
+    with ThreadPoolExecutor(max_workers=args.jobs) as pool:
+        runs = {n: pool.submit(run_set, args, root, build, image_size, sets, n, gt) for n in distinct}
+        done = {n: future.result() for n, future in runs.items()}
+    rows = [
+        {**done[same_as[n]], "set": n, "same_episodes_as": same_as[n]} if n in same_as else done[n]
+        for n in names
+    ]
+    reference = REFERENCE if REFERENCE in [r["set"] for r in rows] else rows[0]["set"]
+    rates = [sum(r["outcomes"]) / len(r["outcomes"]) for r in rows]
     summary = {
         "root": str(root),
-        "task": task,
+        "task": build["task"],
         "image_size": image_size,
         "steps": args.steps,
         "batch_size": args.batch_size,
         "seed": args.seed,
         "policy_args": args.policy_arg,
         "eval_seed": args.eval_seed,
+        "eval_episodes": args.eval_episodes,
         "scores": sets["scores"],
-        "filter": f"drop_fraction={args.drop_fraction}"
-        if args.drop_fraction
-        else f"threshold={args.threshold}",
+        "filter": sets["filter"],
         "machine": f"{platform.machine()}, {os.cpu_count()} CPUs, device {args.device}",
+        "reference": reference,
+        "power_delta": args.power_delta,
         "rows": rows,
-        "episodes_to_separate_observed_extremes": episodes_to_separate(min(rates), max(rates)) if rows else 0,
+        "paired": paired_table(rows, args.power_delta, reference),
+        "episodes_to_separate_observed_extremes": episodes_to_separate(min(rates), max(rates)),
     }
     (out / "downstream.json").write_text(json.dumps(summary, indent=2))
-    (out / "downstream.md").write_text(_table(summary))
-    print(_table(summary))
-    print(json.dumps(summary))
+    (out / "downstream.md").write_text(markdown(summary))
+    print(markdown(summary))
+    print(json.dumps({k: v for k, v in summary.items() if k != "rows"}))
+    return summary
 
 
-def _table(summary: dict) -> str:
+def _fmt(value, spec: str) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float) and math.isinf(value):
+        return "inf"
+    return format(value, spec)
+
+
+def markdown(summary: dict) -> str:
+    """The training sets and the paired table, as Markdown."""
     lines = [
         f"ACT on {summary['task']} at {summary['image_size']}, {summary['steps']} steps x batch "
-        f"{summary['batch_size']}, seed {summary['seed']}; closed-loop episodes from attempt "
-        f"{summary['eval_seed']} on.",
+        f"{summary['batch_size']}, seed {summary['seed']}; {summary['eval_episodes']} closed-loop "
+        f"episodes per policy, attempts {summary['eval_seed']} on, the same for every policy.",
         "",
-        "| training set | episodes | of which false successes | closed-loop success | 95% Wilson |",
-        "|---|---:|---:|---:|---|",
+        "| training set | episodes | of which false successes | closed-loop success | 95% Wilson |"
+        f" b / c vs {summary['reference']} | McNemar exact p | paired episodes to separate |"
+        f" power, {summary['power_delta']:+.0%} |",
+        "|---|---:|---:|---:|---|---:|---:|---:|---:|",
     ]
-    for r in summary["rows"]:
-        low, high = r["wilson_95"]
-        name = r["set"] + (f" (= {r['same_episodes_as']}: same episodes)" if "same_episodes_as" in r else "")
+    rows = {r["set"]: r for r in summary["rows"]}
+    for p in summary["paired"]:
+        r = rows[p["set"]]
+        low, high = p["wilson_95"]
+        name = p["set"] + (f" (= {r['same_episodes_as']}: same episodes)" if "same_episodes_as" in r else "")
+        compared = "b" in p
         lines.append(
             f"| {name} | {r['train_episodes']} | {r['train_false_successes']} | "
-            f"{r['eval_successes']}/{r['eval_episodes']} ({r['success_rate']:.0%}) | "
-            f"[{low:.2f}, {high:.2f}] |"
+            f"{p['successes']}/{p['n']} ({p['rate']:.0%}) | [{low:.2f}, {high:.2f}] | "
+            + (f"{p['b']} / {p['c']} | " if compared else "(reference) | ")
+            + f"{_fmt(p.get('mcnemar_p'), '.3g')} | {_fmt(p.get('paired_episodes_to_separate'), '.0f')} | "
+            f"{_fmt(p.get('power'), '.2f')} |"
         )
+    for r in summary["rows"]:
+        if "curve" in r and "same_episodes_as" not in r:
+            lines += [
+                "",
+                f"Learning curve, {r['set']}:",
+                "",
+                "| step | success | 95% Wilson |",
+                "|---:|---:|---|",
+            ]
+            for point in r["curve"]:
+                low, high = point["wilson_95"]
+                lines.append(
+                    f"| {point['step']} | {point['successes']}/{point['n']} | [{low:.2f}, {high:.2f}] |"
+                )
     return "\n".join(lines) + "\n"
 
 

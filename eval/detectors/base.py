@@ -60,28 +60,18 @@ def min_samples_leaf(n_train: int) -> int:
     return max(2, min(DEFAULT_MIN_SAMPLES_LEAF, n_train // 10))
 
 
-class Detector(ClassifierMixin, BaseEstimator):
-    """Base detector: features from :meth:`featurize`, then a class-balanced gradient-boosted classifier.
+class BlockFeaturizer:
+    """Features from named blocks: :meth:`featurize` joins :attr:`blocks`; a feature array passes through.
 
-    Args:
-        random_state: Seed of the classifier, stored as given and resolved in :meth:`fit`.
-        max_iter: Boosting iterations of ``HistGradientBoostingClassifier``.
+    Shared by the classifiers (:class:`Detector`) and the one-class densities
+    (:mod:`silentfail.eval.detectors.oneclass`) that work on the paper's feature blocks.
 
     Attributes:
-        name: Short name used in reports and prediction files.
-        blocks: Feature blocks of :func:`silentfail.eval.detectors.features.feature_blocks` that
-        :meth:`featurize` joins.
-        classes_: Labels seen in :meth:`fit`.
-        model_: The fitted classifier (None when ``fit`` saw a single class).
-        n_iter_: Boosting iterations run (0 for a single class).
+        blocks: Feature blocks of :func:`silentfail.eval.detectors.features.feature_blocks`, in the order
+            :meth:`featurize` joins them.
     """
 
-    name = ""
     blocks: tuple[str, ...] = ()
-
-    def __init__(self, random_state=42, max_iter=100):
-        self.random_state = random_state
-        self.max_iter = max_iter
 
     def featurize(self, episodes: Sequence[Episode]) -> np.ndarray:
         """Episodes to a feature matrix.
@@ -99,6 +89,29 @@ class Detector(ClassifierMixin, BaseEstimator):
 
     def _features(self, episodes) -> np.ndarray:
         return self.featurize(list(episodes)) if _is_episodes(episodes) else episodes
+
+
+class Detector(BlockFeaturizer, ClassifierMixin, BaseEstimator):
+    """Base detector: features from :meth:`featurize`, then a class-balanced gradient-boosted classifier.
+
+    Args:
+        random_state: Seed of the classifier, stored as given and resolved in :meth:`fit`.
+        max_iter: Boosting iterations of ``HistGradientBoostingClassifier``.
+
+    Attributes:
+        name: Short name used in reports and prediction files.
+        blocks: Feature blocks of :func:`silentfail.eval.detectors.features.feature_blocks` that
+        :meth:`featurize` joins.
+        classes_: Labels seen in :meth:`fit`.
+        model_: The fitted classifier (None when ``fit`` saw a single class).
+        n_iter_: Boosting iterations run (0 for a single class).
+    """
+
+    name = ""
+
+    def __init__(self, random_state=42, max_iter=100):
+        self.random_state = random_state
+        self.max_iter = max_iter
 
     def fit(self, episodes, y):
         """Fit on episodes (or a feature array) and labels.

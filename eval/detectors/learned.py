@@ -20,8 +20,9 @@ as the paper's trees balance theirs. Run them through the harness as a plug-in::
 
 from __future__ import annotations
 
+import contextlib
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 from sklearn.base import BaseEstimator, ClassifierMixin
@@ -36,6 +37,8 @@ from silentfail.eval.measure.metrics import decide
 _TORCH_LOCK = threading.Lock()
 # Observable channels of the temporal model, each (T, 14).
 SEQUENCE_CHANNELS = ("state", "velocity", "effort")
+# The training settings of a torch detector that must be positive integers.
+TRAINING_INTEGERS = ("n_epochs", "batch_size", "n_threads")
 
 
 def _is_episodes(x) -> bool:
@@ -73,6 +76,81 @@ def stack_sequences(episodes: Sequence[Episode], channels: Sequence[str] = SEQUE
     )
 
 
+def check_training_params(estimator, integers: Sequence[str] = TRAINING_INTEGERS) -> None:
+    """Validate a torch detector's training settings (in ``fit``, as scikit-learn asks).
+
+    Args:
+        estimator: The detector, with ``learning_rate`` and each attribute named in ``integers``.
+        integers: The settings that must be positive integers.
+
+    Raises:
+        ValueError: If one of ``integers`` is not a positive integer, or ``learning_rate`` is not > 0.
+    """
+    for key in integers:
+        value = getattr(estimator, key)
+        if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+            raise ValueError(f"{key} must be a positive integer, got {value!r}")
+    if not estimator.learning_rate > 0:
+        raise ValueError(f"learning_rate must be > 0, got {estimator.learning_rate!r}")
+
+
+@contextlib.contextmanager
+def torch_session(n_threads: int, seed: int | None = None):
+    """Hold torch's process-wide state for one fit or scoring, and give it back after.
+
+    Takes :data:`_TORCH_LOCK`, runs torch on ``n_threads`` CPU threads and, with a ``seed``, on a forked
+    generator seeded with it, so nothing outside the block sees a changed thread count or draw.
+
+    Args:
+        n_threads: Torch CPU threads inside the block.
+        seed: Seed of torch's generator inside the block (a fit's); None leaves the generator alone.
+    """
+    import torch
+
+    with _TORCH_LOCK, contextlib.ExitStack() as stack:
+        if seed is not None:
+            stack.enter_context(torch.random.fork_rng(devices=[]))
+        threads = torch.get_num_threads()
+        torch.set_num_threads(n_threads)
+        try:
+            if seed is not None:
+                torch.manual_seed(seed)
+            yield
+        finally:
+            torch.set_num_threads(threads)
+
+
+def train_minibatches(model, optim, loss_of: Callable, n: int, n_epochs: int, batch_size: int, rng) -> int:
+    """Train ``model`` for ``n_epochs`` passes over ``n`` samples in shuffled minibatches.
+
+    Args:
+        model: The ``torch.nn.Module``; left in eval mode.
+        optim: Its optimizer.
+        loss_of: ``(index) -> loss``, the loss of a minibatch given its samples' (b,) int64 tensor index.
+        n: Training samples.
+        n_epochs: Passes over them.
+        batch_size: Samples per optimizer step.
+        rng: The fit's ``numpy.random.RandomState``, which draws each pass's order.
+
+    Returns:
+        The optimizer steps taken.
+    """
+    import torch
+
+    steps = 0
+    model.train()
+    for _ in range(n_epochs):
+        order = torch.from_numpy(rng.permutation(n))
+        for start in range(0, n, batch_size):
+            optim.zero_grad()
+            loss = loss_of(order[start : start + batch_size])
+            loss.backward()
+            optim.step()
+            steps += 1
+    model.eval()
+    return steps
+
+
 class _TorchDetector(ClassifierMixin, BaseEstimator):
     """Shared training loop: standardize inputs, train a binary network, score with a sigmoid.
 
@@ -99,14 +177,6 @@ class _TorchDetector(ClassifierMixin, BaseEstimator):
             raise ValueError(f"{type(self).__name__} inputs must be finite")
         return arr.astype(np.float32, copy=False)
 
-    def _check_params(self):
-        for key in ("n_epochs", "batch_size", "n_threads"):
-            value = getattr(self, key)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{key} must be a positive integer, got {value!r}")
-        if not self.learning_rate > 0:
-            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate!r}")
-
     def fit(self, episodes, y):
         """Train on episodes (or their input array) and 0/1 labels.
 
@@ -123,7 +193,7 @@ class _TorchDetector(ClassifierMixin, BaseEstimator):
         import torch
         from sklearn.utils import check_random_state
 
-        self._check_params()
+        check_training_params(self)
         x = self._inputs(episodes)
         y = np.asarray(y)
         if y.shape != (x.shape[0],):
@@ -144,27 +214,19 @@ class _TorchDetector(ClassifierMixin, BaseEstimator):
         pos_weight = torch.tensor(counts[0] / counts[1], dtype=torch.float32)
         xt = torch.from_numpy((x - self.mean_) / self.scale_)
         yt = torch.from_numpy(y_index.astype(np.float32))
-        with _TORCH_LOCK, torch.random.fork_rng(devices=[]):
-            threads = torch.get_num_threads()
-            torch.set_num_threads(self.n_threads)
-            try:
-                torch.manual_seed(int(rng.randint(2**31 - 1)))
-                model = self._network(tuple(x.shape[1:]))
-                optim = torch.optim.Adam(model.parameters(), lr=self.learning_rate, weight_decay=1e-4)
-                loss_fn = torch.nn.BCEWithLogitsLoss(pos_weight=pos_weight)
-                model.train()
-                for _ in range(self.n_epochs):
-                    order = torch.from_numpy(rng.permutation(len(yt)))
-                    for start in range(0, len(yt), self.batch_size):
-                        idx = order[start : start + self.batch_size]
-                        optim.zero_grad()
-                        loss = loss_fn(model(xt[idx]).squeeze(1), yt[idx])
-                        loss.backward()
-                        optim.step()
-                        self.n_iter_ += 1
-                model.eval()
-            finally:
-                torch.set_num_threads(threads)
+        with torch_session(self.n_threads, seed=int(rng.randint(2**31 - 1))):
+            model = self._network(tuple(x.shape[1:]))
+            optim = torch.optim.Adam(model.parameters(), lr=self.learning_rate, weight_decay=1e-4)
+            loss_fn = torch.nn.BCEWithLogitsLoss(pos_weight=pos_weight)
+            self.n_iter_ = train_minibatches(
+                model,
+                optim,
+                lambda idx: loss_fn(model(xt[idx]).squeeze(1), yt[idx]),
+                len(yt),
+                self.n_epochs,
+                self.batch_size,
+                rng,
+            )
         self.model_ = model
         return self
 
@@ -186,16 +248,10 @@ class _TorchDetector(ClassifierMixin, BaseEstimator):
             raise ValueError(f"inputs must have shape (n, *{self.input_shape_!r}), got {x.shape!r}")
         if self.model_ is None:
             return np.ones((x.shape[0], 1))
-        with _TORCH_LOCK:
-            threads = torch.get_num_threads()
-            torch.set_num_threads(self.n_threads)
-            try:
-                with torch.no_grad():
-                    xt = torch.from_numpy((x - self.mean_) / self.scale_)
-                    batches = [self.model_(xt[i : i + 256]) for i in range(0, len(xt), 256)]
-                    p = torch.sigmoid(torch.cat(batches)).squeeze(1).numpy()
-            finally:
-                torch.set_num_threads(threads)
+        with torch_session(self.n_threads), torch.no_grad():
+            xt = torch.from_numpy((x - self.mean_) / self.scale_)
+            batches = [self.model_(xt[i : i + 256]) for i in range(0, len(xt), 256)]
+            p = torch.sigmoid(torch.cat(batches)).squeeze(1).numpy()
         p = p.astype(np.float64)
         return np.stack([1 - p, p], axis=1)
 

@@ -33,15 +33,18 @@ import numpy as np
 from sklearn.base import BaseEstimator, OutlierMixin
 
 from silentfail.eval.data.load import Episode
-from silentfail.eval.detectors.features import feature_blocks
-from silentfail.eval.detectors.learned import _TORCH_LOCK, SEQUENCE_CHANNELS, stack_sequences
+from silentfail.eval.detectors.base import BlockFeaturizer, _is_episodes
+from silentfail.eval.detectors.learned import (
+    SEQUENCE_CHANNELS,
+    TRAINING_INTEGERS,
+    check_training_params,
+    stack_sequences,
+    torch_session,
+    train_minibatches,
+)
 
 # Added to every feature's and channel's standard deviation, so a constant one standardizes to 0.
 _SCALE_FLOOR = 1e-6
-
-
-def _is_episodes(x) -> bool:
-    return isinstance(x, (list, tuple)) and len(x) > 0 and all(isinstance(e, Episode) for e in x)
 
 
 def asks_for_labels(detector) -> bool:
@@ -130,7 +133,7 @@ class _OutlierBase(OutlierMixin, BaseEstimator):
         return np.where(self.decision_function(episodes) < 0, -1, 1)
 
 
-class GaussianDensityDetector(_OutlierBase):
+class GaussianDensityDetector(BlockFeaturizer, _OutlierBase):
     """A Gaussian density with a Ledoit-Wolf covariance on standardized feature blocks.
 
     Args:
@@ -146,20 +149,8 @@ class GaussianDensityDetector(_OutlierBase):
         offset_: The ``contamination`` quantile of the training scores.
     """
 
-    blocks: tuple[str, ...] = ()
-
     def __init__(self, contamination=0.05):
         self.contamination = contamination
-
-    def featurize(self, episodes: Sequence[Episode]) -> np.ndarray:
-        """Episodes to the (n, n_features) matrix of :attr:`blocks`."""
-        if not self.blocks:
-            raise NotImplementedError(f"{type(self).__name__} must define blocks or override featurize")
-        found = feature_blocks(episodes, self.blocks)
-        return np.hstack([found[b] for b in self.blocks])
-
-    def _features(self, episodes) -> np.ndarray:
-        return self.featurize(list(episodes)) if _is_episodes(episodes) else episodes
 
     def fit(self, episodes, y=None):
         """Fit the density on true successes (or their feature matrix); ``y`` is ignored.
@@ -279,14 +270,6 @@ class SequenceAutoencoderDetector(_OutlierBase):
             raise ValueError(f"{type(self).__name__} inputs must be finite")
         return x.astype(np.float32, copy=False)
 
-    def _check_params(self) -> None:
-        for key in ("pool", "n_epochs", "batch_size", "n_threads"):
-            value = getattr(self, key)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{key} must be a positive integer, got {value!r}")
-        if not self.learning_rate > 0:
-            raise ValueError(f"learning_rate must be > 0, got {self.learning_rate!r}")
-
     def _network(self, channels: int):
         from torch import nn
 
@@ -316,7 +299,7 @@ class SequenceAutoencoderDetector(_OutlierBase):
         import torch
         from sklearn.utils import check_random_state
 
-        self._check_params()
+        check_training_params(self, ("pool", *TRAINING_INTEGERS))
         self._check_contamination()
         x = self._inputs(episodes)
         if x.shape[0] < 2:
@@ -328,26 +311,18 @@ class SequenceAutoencoderDetector(_OutlierBase):
         rng = check_random_state(self.random_state)
         xt = torch.from_numpy((x - self.mean_) / self.scale_)
         # torch's generator and thread count are process-wide (eval/detectors/learned.py).
-        with _TORCH_LOCK, torch.random.fork_rng(devices=[]):
-            threads = torch.get_num_threads()
-            torch.set_num_threads(self.n_threads)
-            try:
-                torch.manual_seed(int(rng.randint(2**31 - 1)))
-                model = self._network(x.shape[1])
-                optim = torch.optim.Adam(model.parameters(), lr=self.learning_rate, weight_decay=1e-5)
-                model.train()
-                for _ in range(self.n_epochs):
-                    order = torch.from_numpy(rng.permutation(len(xt)))
-                    for start in range(0, len(xt), self.batch_size):
-                        batch = xt[order[start : start + self.batch_size]]
-                        optim.zero_grad()
-                        loss = torch.mean((model(batch) - batch) ** 2)
-                        loss.backward()
-                        optim.step()
-                        self.n_iter_ += 1
-                model.eval()
-            finally:
-                torch.set_num_threads(threads)
+        with torch_session(self.n_threads, seed=int(rng.randint(2**31 - 1))):
+            model = self._network(x.shape[1])
+            optim = torch.optim.Adam(model.parameters(), lr=self.learning_rate, weight_decay=1e-5)
+            self.n_iter_ = train_minibatches(
+                model,
+                optim,
+                lambda idx: torch.mean((model(xt[idx]) - xt[idx]) ** 2),
+                len(xt),
+                self.n_epochs,
+                self.batch_size,
+                rng,
+            )
         self.model_ = model
         self._set_offset(self.score_samples(x))
         return self
@@ -365,15 +340,9 @@ class SequenceAutoencoderDetector(_OutlierBase):
         x = self._inputs(episodes)
         if x.shape[1:] != self.input_shape_:
             raise ValueError(f"inputs must have shape (n, *{self.input_shape_!r}), got {x.shape!r}")
-        with _TORCH_LOCK:
-            threads = torch.get_num_threads()
-            torch.set_num_threads(self.n_threads)
-            try:
-                with torch.no_grad():
-                    xt = torch.from_numpy((x - self.mean_) / self.scale_)
-                    error = torch.cat([((self.model_(b) - b) ** 2).mean(dim=1) for b in torch.split(xt, 256)])
-            finally:
-                torch.set_num_threads(threads)
+        with torch_session(self.n_threads), torch.no_grad():
+            xt = torch.from_numpy((x - self.mean_) / self.scale_)
+            error = torch.cat([((self.model_(b) - b) ** 2).mean(dim=1) for b in torch.split(xt, 256)])
         return -error.max(dim=1).values.numpy().astype(np.float64)
 
 

@@ -108,6 +108,21 @@ def check_test_set(test_set) -> str:
     return test_set
 
 
+def labels_public(test_set: str) -> bool:
+    """Whether a result scored on this set may record each episode's truth: every set but the private one.
+
+    A stored result may be published (a Space's results folder, committed entries). The labels of a
+    released split or a labelled dataset are public anyway, so its results keep each episode's truth
+    (``--truth-from-entries`` rebuilds the ground truth from them); a result on the private test set
+    would carry the answer key its set exists to withhold, so it records none. Whatever needs the truth
+    later (re-scoring, rank groups) takes it from the ground truth it is given.
+
+    Raises:
+        ValueError: If ``test_set`` is not one of :data:`TEST_SETS`.
+    """
+    return check_test_set(test_set) != "private"
+
+
 def make_split(
     source,
     task,

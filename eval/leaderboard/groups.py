@@ -5,7 +5,8 @@ has no support, so entries are ranked in groups, by the paired bootstrap differe
 metric (:data:`PRIMARY_METRIC`, balanced accuracy) on the task's shared test episodes
 (:func:`silentfail.eval.measure.compare.paired_bootstrap_ci`; every resample draws one set of
 episodes and scores both entries on it, with the seed and resample count the entries' own intervals
-used). The rule:
+used), against the truth of the ground truth the table is ranked on, never an entry's own record of
+it (a result on the private test set records none). The rule:
 
 1. Entries are considered in order of balanced accuracy, highest first. The first is the **leader**,
    the reference of every entry's ``vs_leader`` difference; among equal balanced accuracies the
@@ -34,6 +35,7 @@ track's.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -41,6 +43,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..measure import compare, metrics
+from .answer_key import TestSplit
 
 # The ranking metric (why balanced accuracy: eval/leaderboard/table.py) and the one that picks the
 # leader among equal balanced accuracies.
@@ -55,33 +58,56 @@ def _point(entry: dict, metric: str) -> float:
     return -math.inf if value is None else float(value)
 
 
-def decisions(entry: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """An entry's test episodes, their truth and its decisions, in episode order.
+def ordered_records(entry: dict, truth: TestSplit) -> list[dict]:
+    """An entry's per-episode records in episode order, checked to be on ``truth``'s test episodes.
 
     Args:
-        entry: A result dict with ``per_episode`` records (``episode_index``, ``predicted_label``,
-            ``is_false_success``), as re-scored by the leaderboard.
+        entry: A result dict with ``per_episode`` records (each with ``episode_index``), of any track.
+        truth: The ground truth of its task.
 
     Returns:
-        ``(episode_index, y_true, decision)``, each (n,) int.
+        The records, sorted by ``episode_index``: the i-th is ``truth``'s i-th episode's.
 
     Raises:
-        ValueError: If the entry has no per-episode records.
+        ValueError: If the entry has no per-episode records, or its episodes are not ``truth``'s.
     """
     records = entry.get("per_episode")
     if not records:
         raise ValueError(f"{entry.get('submission')!r} has no per-episode records to compare")
     ordered = sorted(records, key=lambda r: int(r["episode_index"]))
-    columns = ("episode_index", "is_false_success", "predicted_label")
-    return tuple(np.array([int(r[c]) for r in ordered], dtype=np.int64) for c in columns)
+    if [int(r["episode_index"]) for r in ordered] != truth.episode_index.tolist():
+        raise ValueError(
+            f"{entry.get('submission')!r} was not scored on the test episodes of its task's ground truth"
+        )
+    return ordered
 
 
-def paired_difference(a: dict, b: dict, protocol: dict, _counts: np.ndarray | None = None) -> dict:
+def decisions(entry: dict, truth: TestSplit) -> np.ndarray:
+    """A main-track entry's decisions on ``truth``'s test episodes, in their order.
+
+    Args:
+        entry: A result dict with ``per_episode`` records (``episode_index``, ``predicted_label``), as
+            re-scored by the leaderboard.
+        truth: The ground truth of its task.
+
+    Returns:
+        (n,) int decisions, aligned with ``truth.episode_index``.
+
+    Raises:
+        ValueError: As :func:`ordered_records`.
+    """
+    return np.array([int(r["predicted_label"]) for r in ordered_records(entry, truth)], dtype=np.int64)
+
+
+def paired_difference(
+    a: dict, b: dict, truth: TestSplit, protocol: dict, _counts: np.ndarray | None = None
+) -> dict:
     """The paired bootstrap difference ``a - b`` in balanced accuracy on their shared test episodes.
 
     Args:
         a: An entry (see :func:`decisions`).
-        b: Another entry of the same task, scored on the same episodes and truth.
+        b: Another entry of the same task.
+        truth: The ground truth both were scored on: its labels are the ones compared against.
         protocol: ``n_resamples``, ``confidence`` and ``random_state`` of the bootstrap.
         _counts: The resamples' episode multiplicities, if already drawn from ``protocol``
             (:func:`rank_groups` draws them once per task).
@@ -91,34 +117,31 @@ def paired_difference(a: dict, b: dict, protocol: dict, _counts: np.ndarray | No
         excludes zero. Undefined values are None.
 
     Raises:
-        ValueError: If the two entries cover different episodes or claim different truth.
+        ValueError: If either entry does not cover ``truth``'s episodes (:func:`ordered_records`).
     """
-    index_a, y_a, decision_a = decisions(a)
-    index_b, y_b, decision_b = decisions(b)
-    if not (np.array_equal(index_a, index_b) and np.array_equal(y_a, y_b)):
-        raise ValueError(
-            f"{a.get('submission')!r} and {b.get('submission')!r} were not scored on the same test episodes"
-        )
     # Decisions, not scores: 0/1 pass through decide() unchanged, so a given predicted_label counts.
     point, low, high = compare.paired_bootstrap_ci(
         metrics.METRIC_BY_KEY[PRIMARY_METRIC].function,
-        y_a,
-        decision_a,
-        decision_b,
+        truth.is_false_success.astype(int),
+        decisions(a, truth),
+        decisions(b, truth),
         n_resamples=protocol["n_resamples"],
         confidence=protocol["confidence"],
         random_state=protocol["random_state"],
         _counts=_counts,
     )
-    finite = [v if math.isfinite(v) else None for v in (point, low, high)]
+    return as_difference(point, low, high)
+
+
+def as_difference(point: float, low: float, high: float) -> dict:
+    """A paired difference in a table's shape: ``{"point", "ci_low", "ci_high", "separated"}``.
+
+    Undefined (non-finite) values become None; ``separated`` is True when the interval excludes zero.
+    """
     # + 0.0 turns a -0.0 (two equal entries) into 0.0, so it prints without a sign.
-    point, low, high = (None if v is None else v + 0.0 for v in finite)
-    return {
-        "point": point,
-        "ci_low": low,
-        "ci_high": high,
-        "separated": compare.separated(low, high) if low is not None and high is not None else False,
-    }
+    finite = [v + 0.0 if math.isfinite(v) else None for v in (point, low, high)]
+    separated = finite[1] is not None and finite[2] is not None and compare.separated(low, high)
+    return {"point": finite[0], "ci_low": finite[1], "ci_high": finite[2], "separated": separated}
 
 
 def _equal(a: float, b: float) -> bool:
@@ -143,9 +166,9 @@ class Ranking:
     Attributes:
         metric: The ranking metric's key in an entry's ``aggregated`` (higher is better).
         tiebreak: The key that picks the leader among equal values of ``metric``.
-        difference: ``(a, b, protocol, counts) -> {"point", "ci_low", "ci_high", "separated"}``, the
-            paired bootstrap difference ``a - b`` in ``metric`` (``counts``: the resamples' episode
-            multiplicities, drawn once per task, or None).
+        difference: ``(a, b, truth, protocol, counts) -> {"point", "ci_low", "ci_high", "separated"}``,
+            the paired bootstrap difference ``a - b`` in ``metric`` against ``truth``'s labels
+            (``counts``: the resamples' episode multiplicities, drawn once per task, or None).
     """
 
     metric: str
@@ -172,6 +195,7 @@ class Comparisons:
 
 def rank_groups(
     entries: list[dict],
+    truth: TestSplit,
     protocol: dict,
     comparisons: Comparisons | None = None,
     ranking: Ranking = MAIN_RANKING,
@@ -180,6 +204,7 @@ def rank_groups(
 
     Args:
         entries: The task's entries, scored on one ground truth, names unique.
+        truth: That ground truth: the paired differences compare the entries against its labels.
         protocol: The bootstrap settings of the entries' intervals, used for the paired differences.
         comparisons: Differences kept from earlier rankings of this task (filled in here); None keeps none.
         ranking: The metric, tie-break and paired difference to rank by; the main track's by default.
@@ -193,7 +218,7 @@ def rank_groups(
         None otherwise).
 
     Raises:
-        ValueError: As :func:`paired_difference`.
+        ValueError: As :func:`ordered_records` and ``ranking.difference``.
     """
     ordered = sorted(
         entries,
@@ -203,8 +228,8 @@ def rank_groups(
         return []
     leader = ordered[0]
     comparisons = Comparisons() if comparisons is None else comparisons
-    # The main track's entries are checked for their records here; a track's difference checks its own.
-    n = len(decisions(leader)[0]) if ranking is MAIN_RANKING else len(leader.get("per_episode") or ())
+    ordered_records(leader, truth)  # a lone entry is checked too, though it is compared with none
+    n = len(truth.episode_index)
     draw = (n, protocol["n_resamples"], protocol["random_state"])
     # One set of resamples for every comparison of the task, the draws of the entries' own intervals.
     if draw not in comparisons.counts and n >= 2:
@@ -214,7 +239,7 @@ def rank_groups(
     def versus(a: dict, b: dict) -> dict:
         key = (a["submission"], b["submission"])
         if key not in comparisons.differences:
-            comparisons.differences[key] = ranking.difference(a, b, protocol, counts)
+            comparisons.differences[key] = ranking.difference(a, b, truth, protocol, counts)
         return comparisons.differences[key]
 
     placed: list[dict] = []
@@ -239,6 +264,46 @@ def rank_groups(
     return sorted(placed, key=lambda e: (e["rank"], e["submission"]))
 
 
+def check_rankable(group: list[dict], truth: TestSplit | None, table: str) -> dict:
+    """Check that one table's entries can be ranked together on ``truth``; their bootstrap settings.
+
+    Args:
+        group: The table's entries (one task's, of one track).
+        truth: The ground truth they are ranked on; None when none was given for their task.
+        table: The table's name in messages (the task, or the track and task).
+
+    Returns:
+        The bootstrap settings the entries share (their ``bootstrap``), for :func:`rank_groups`.
+
+    Raises:
+        ValueError: If there is no ground truth, the entries were scored on different ground truths or
+            on another than ``truth``, a name repeats, or their bootstrap settings differ or are missing.
+    """
+    if truth is None:
+        raise ValueError(f"{table}: no ground truth to rank its results on; give its --root or --answer-key")
+    fingerprints = sorted({e["dataset"].get("fingerprint") for e in group}, key=str)
+    if len(fingerprints) > 1:
+        raise ValueError(
+            f"{table} results were scored on different test sets (fingerprints "
+            f"{', '.join(map(str, fingerprints))}); rescore them on one dataset"
+        )
+    if fingerprints[0] != truth.fingerprint:
+        raise ValueError(
+            f"{table} results were scored on other ground truth (fingerprint {str(fingerprints[0])[:12]}) "
+            f"than {truth.source.name}'s ({truth.fingerprint[:12]})"
+        )
+    names = [e["submission"] for e in group]
+    repeated = sorted({n for n in names if names.count(n) > 1})
+    if repeated:
+        raise ValueError(f"{table}: submission name(s) {', '.join(repeated)} appear more than once")
+    protocols = {json.dumps(e.get("bootstrap"), sort_keys=True) for e in group}
+    if len(protocols) > 1 or not group[0].get("bootstrap"):
+        raise ValueError(
+            f"{table} results were scored with different bootstrap settings: {sorted(protocols)}"
+        )
+    return group[0]["bootstrap"]
+
+
 def saturated(entries: list[dict], metric: str = PRIMARY_METRIC) -> bool:
     """Whether every entry's interval of ``metric`` (balanced accuracy by default) reaches 1.0.
 
@@ -247,6 +312,28 @@ def saturated(entries: list[dict], metric: str = PRIMARY_METRIC) -> bool:
     """
     highs = [(e["aggregated"].get(metric) or {}).get("ci_high") for e in entries]
     return bool(highs) and all(h is not None and h >= 1 - _EQUAL for h in highs)
+
+
+def headroom(entry: dict, metric: str = PRIMARY_METRIC) -> dict | None:
+    """How far an entry's ``metric`` is from a perfect 1.0, against the width of its own interval.
+
+    Returns:
+        ``{"point", "short", "width", "widths", "reaches_one"}``: the shortfall ``1 - point``, the
+        interval's width, the shortfall in widths (None for a zero-width interval) and whether the
+        interval reaches 1.0; None where the metric or its interval is undefined.
+    """
+    value = entry["aggregated"].get(metric) or {}
+    point, low, high = value.get("point"), value.get("ci_low"), value.get("ci_high")
+    if point is None or low is None or high is None:
+        return None
+    width = high - low
+    return {
+        "point": point,
+        "short": 1.0 - point,
+        "width": width,
+        "widths": (1.0 - point) / width if width > _EQUAL else None,
+        "reaches_one": high >= 1 - _EQUAL,
+    }
 
 
 def n_perfect(entries: list[dict], metric: str = PRIMARY_METRIC) -> int:

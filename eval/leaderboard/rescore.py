@@ -3,14 +3,14 @@
 Each entry (a result JSON written by ``silentfail score``) is re-scored from its per-episode
 predictions against the ground truth the leaderboard is given: a labelled dataset's test split or an
 answer key, one per task, or the entries' own per-episode labels, accepted only where they rebuild to
-a fingerprint known from the dataset (:func:`recover_truths`). An entry whose episodes differ from
+a fingerprint known from the dataset (:func:`recover_truths`; a result on the private test set records
+no labels, so its task needs the answer key). An entry whose episodes differ from
 that ground truth's, or whose claimed labels, fingerprint, bootstrap protocol or numbers differ from
 the recomputed ones, is refused in one line naming its file.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import math
 from pathlib import Path
@@ -19,8 +19,15 @@ import numpy as np
 import pandas as pd
 
 from ..measure.metrics import decide
-from .answer_key import TEST_SETS, TestSplit, answer_keys_from_env, split_from_false_successes
+from .answer_key import (
+    TEST_SETS,
+    TestSplit,
+    answer_keys_from_env,
+    labels_public,
+    split_from_false_successes,
+)
 from .groups import PRIMARY_METRIC
+from .store import read_json_files
 from .submission import (
     METRICS,
     RESULT_FORMAT,
@@ -181,15 +188,8 @@ def load_entries(results_dir: str | Path, required: bool = True) -> list[dict]:
         FileNotFoundError: If the directory does not exist.
         ValueError: If a file is not valid JSON or lacks a field, or (``required``) no entry is found.
     """
-    results_dir = Path(results_dir)
-    if not results_dir.is_dir():
-        raise FileNotFoundError(f"results directory {results_dir} not found")
     entries = []
-    for path in sorted(results_dir.glob("*.json")):
-        try:
-            entry = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise ValueError(f"{path} is not valid JSON: {err}") from err
+    for path, entry in read_json_files(results_dir):
         if not isinstance(entry, dict) or entry.get("format") != RESULT_FORMAT:
             logger.info("skipping %s: not a silentfail score result", path)
             continue
@@ -234,12 +234,16 @@ def _recorded_set(entry: dict) -> tuple[str, str]:
 def recover_truths(entries: list[dict], known: dict[str, str], source: str | Path) -> dict[str, TestSplit]:
     """Each named task's ground truth rebuilt from its entries' per-episode labels, at a known fingerprint.
 
-    Every entry of a task records each test episode's truth (``is_false_success``); they must all
-    agree, and the labels are accepted only where they rebuild to the known fingerprint
+    Every entry of a task scored on a public set records each test episode's truth
+    (``is_false_success``); they must all agree, and the labels are accepted only where they rebuild
+    to the known fingerprint
     (:func:`~silentfail.eval.leaderboard.answer_key.split_from_false_successes`), which a table made
     from the dataset itself printed. A match is a sha256 preimage: these are the dataset's labels.
     The fingerprint does not say which set they are; the entries' own record does (``dataset``'s
-    ``test_set`` and ``public_dataset``, on which they must agree; see :func:`_recorded_set`).
+    ``test_set`` and ``public_dataset``, on which they must agree; see :func:`_recorded_set`). Entries
+    scored on the private test set record no labels
+    (:func:`~silentfail.eval.leaderboard.answer_key.labels_public`): their task is refused, to be ranked
+    with its answer key.
 
     Args:
         entries: Entries as :func:`load_entries` reads them.
@@ -250,14 +254,21 @@ def recover_truths(entries: list[dict], known: dict[str, str], source: str | Pat
         Task to ground truth, one per key of ``known``.
 
     Raises:
-        ValueError: If a task has no entries with per-episode labels, two entries disagree on the
-            episodes, their truth or their set, or the labels do not rebuild to the known fingerprint.
+        ValueError: If a task has no entries with per-episode labels, its entries were scored on the
+            private test set, two entries disagree on the episodes, their truth or their set, or the
+            labels do not rebuild to the known fingerprint.
     """
     truths = {}
     for task, fingerprint in known.items():
         labelled = [e for e in entries if e["task"] == task]
         if not labelled:
             raise ValueError(f"{source}: no {task} entries to rebuild its ground truth from")
+        recorded = {entry["path"]: _recorded_set(entry) for entry in labelled}
+        if any(not labels_public(test_set) for test_set, _ in recorded.values()):
+            raise ValueError(
+                f"{source}: the {task} entries were scored on the private test set, whose results record no "
+                "labels; rank them with its --answer-key, not --truth-from-entries"
+            )
         views = []
         for entry in labelled:
             records = entry.get("per_episode")
@@ -274,7 +285,6 @@ def recover_truths(entries: list[dict], known: dict[str, str], source: str | Pat
         for path, pairs in views[1:]:
             if pairs != first:
                 raise ValueError(f"{path} and {first_path} record different {task} test episodes or truth")
-        recorded = {entry["path"]: _recorded_set(entry) for entry in labelled}
         kinds = {test_set for test_set, _ in recorded.values()}
         names = {public for _, public in recorded.values() if public}  # an old entry names none
         if len(kinds) > 1 or len(names) > 1:

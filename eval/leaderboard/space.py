@@ -39,7 +39,8 @@ from .groups import PRIMARY_METRIC
 from .rescore import load_entries, load_truths, rescore_entries
 from .store import remove_partial_writes, write_result
 from .submission import bootstrap_protocol, build_result, check_bootstrap, check_predictions, read_predictions
-from .table import difference_text, rank, render_markdown, scored_on
+from .table import difference_text, rank, render_markdown
+from .text import scored_on
 
 logger = logging.getLogger(__name__)
 
@@ -127,7 +128,7 @@ class Board:
         self.entries = rescore_entries(stored, self._truths, config.protocol)
         self._lock = threading.Lock()
         self._comparisons: dict = {}  # per task, the paired differences computed so far (groups.py)
-        self._ranked = rank(list(self.entries), self._comparisons) if self.entries else {}
+        self._ranked = rank(list(self.entries), self._truths, self._comparisons) if self.entries else {}
         self._markdown = self._render()
 
     @property
@@ -198,7 +199,7 @@ class Board:
                     f"name {name!r} is taken for {task}; submissions are never replaced"
                 ) from None
             self.entries.append({**result, "path": str(out)})
-            self._ranked = rank(list(self.entries), self._comparisons)
+            self._ranked = rank(list(self.entries), self._truths, self._comparisons)
             self._markdown = self._render()
             group = self._ranked[task]
         mine = next(e for e in group if e["submission"] == name)

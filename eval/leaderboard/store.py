@@ -76,6 +76,25 @@ def remove_partial_writes(directory: str | Path) -> list[Path]:
     return removed
 
 
+def read_json_files(results_dir: str | Path) -> list[tuple[Path, object]]:
+    """Every ``*.json`` file of a results folder, parsed, in name order (whatever its format).
+
+    Raises:
+        FileNotFoundError: If the folder does not exist.
+        ValueError: If a file is not valid JSON, naming it.
+    """
+    results_dir = Path(results_dir)
+    if not results_dir.is_dir():
+        raise FileNotFoundError(f"results directory {results_dir} not found")
+    parsed = []
+    for path in sorted(results_dir.glob("*.json")):
+        try:
+            parsed.append((path, json.loads(path.read_text())))
+        except (json.JSONDecodeError, UnicodeDecodeError) as err:
+            raise ValueError(f"{path} is not valid JSON: {err}") from err
+    return parsed
+
+
 def write_result(result: dict, out: str | Path) -> Path:
     """Write a result JSON atomically (:func:`write_atomic`); an existing file is never replaced.
 

@@ -36,7 +36,7 @@ from silentfail import contract
 from ..data import schema
 from ..measure import metrics
 from ..measure.metrics import THRESHOLD
-from .answer_key import TestSplit, load_answer_key, make_split
+from .answer_key import TestSplit, labels_public, load_answer_key, make_split
 from .store import write_result
 
 REQUIRED_COLUMNS = ("episode_index", "score")
@@ -112,6 +112,11 @@ class ScoreConfig:
         check_bootstrap(self.n_resamples, self.confidence)
         if not self.name:
             object.__setattr__(self, "name", Path(self.predictions).stem)
+
+    @property
+    def bootstrap(self) -> dict:
+        """The bootstrap settings, in a result's ``bootstrap`` shape (the builders' keyword arguments)."""
+        return bootstrap_protocol(self.n_resamples, self.confidence, self.random_state)
 
 
 def _list(values) -> str:
@@ -226,6 +231,48 @@ def read_table(path: str | Path) -> pd.DataFrame:
     return df
 
 
+def check_columns_and_index(
+    df: pd.DataFrame, path: Path, required: tuple[str, ...], optional: tuple[str, ...], needs: str = "needs"
+) -> tuple[pd.DataFrame, pd.Series, pd.DataFrame]:
+    """The first checks of every predictions table (either track's): its columns, its rows, its episode_index.
+
+    Args:
+        df: The rows (cells may be text, as read from a CSV).
+        path: What to name in messages.
+        required: Columns it must have.
+        optional: Columns it may have besides.
+        needs: Who needs ``required``, in the missing-column message ("needs", "the early_detection
+            track needs").
+
+    Returns:
+        ``(df, rows, out)``: ``df`` with stripped column names and a fresh index, ``rows`` its rows'
+        names for messages (``row 1``, ...), and ``out`` a frame of its int64 ``episode_index``.
+
+    Raises:
+        ValueError: On a missing or unexpected column, no rows, or an episode_index that is not an
+            integer >= 0, in one line.
+    """
+    df = df.copy()
+    df.columns = [str(c).strip() for c in df.columns]
+    missing = [c for c in required if c not in df.columns]
+    if missing:
+        raise ValueError(f"{path}: missing column(s) {_list(missing)}; {needs} {', '.join(required)}")
+    extra = [c for c in df.columns if c not in required + optional]
+    if extra:
+        raise ValueError(
+            f"{path}: unexpected column(s) {_list(extra)}; allowed: {', '.join(required + optional)}"
+        )
+    if len(df) == 0:
+        raise ValueError(f"{path}: file has a header but no rows")
+    df = df.reset_index(drop=True)
+    rows = pd.Series([f"row {i + 1}" for i in range(len(df))])
+    index = _numbers(df["episode_index"], "episode_index", path, rows)
+    not_int = (index != np.round(index)) | (index < 0)
+    if not_int.any():
+        raise ValueError(f"{path}: episode_index must be integers >= 0, bad at {_list(rows[not_int])}")
+    return df, rows, pd.DataFrame({"episode_index": index.astype(np.int64)})
+
+
 def check_frame(df: pd.DataFrame, path: str | Path) -> pd.DataFrame:
     """Check a submission table's format, as :func:`read_predictions` does for a file.
 
@@ -240,24 +287,7 @@ def check_frame(df: pd.DataFrame, path: str | Path) -> pd.DataFrame:
         ValueError: On any format problem, naming it and the offending rows.
     """
     path = Path(path)
-    df = df.copy()
-    df.columns = [str(c).strip() for c in df.columns]
-    missing = [c for c in REQUIRED_COLUMNS if c not in df.columns]
-    if missing:
-        raise ValueError(f"{path}: missing column(s) {_list(missing)}; needs {', '.join(REQUIRED_COLUMNS)}")
-    extra = [c for c in df.columns if c not in REQUIRED_COLUMNS + OPTIONAL_COLUMNS]
-    if extra:
-        allowed = ", ".join(REQUIRED_COLUMNS + OPTIONAL_COLUMNS)
-        raise ValueError(f"{path}: unexpected column(s) {_list(extra)}; allowed: {allowed}")
-    if len(df) == 0:
-        raise ValueError(f"{path}: file has a header but no rows")
-    df = df.reset_index(drop=True)
-    rows = pd.Series([f"row {i + 1}" for i in range(len(df))])
-    index = _numbers(df["episode_index"], "episode_index", path, rows)
-    not_int = (index != np.round(index)) | (index < 0)
-    if not_int.any():
-        raise ValueError(f"{path}: episode_index must be integers >= 0, bad at {_list(rows[not_int])}")
-    out = pd.DataFrame({"episode_index": index.astype(np.int64)})
+    df, rows, out = check_columns_and_index(df, path, REQUIRED_COLUMNS, OPTIONAL_COLUMNS)
     duplicated = out["episode_index"][out["episode_index"].duplicated()].unique()
     if len(duplicated):
         raise ValueError(f"{path}: duplicate episode_index {_list(sorted(duplicated))}")
@@ -348,8 +378,10 @@ def score_predictions(
         random_state: Bootstrap seed.
 
     Returns:
-        ``{"per_episode": [...], "aggregated": {metric: {"point", "ci_low", "ci_high"}}}``; a metric
-        that is undefined on these episodes (say, AUROC with one class) has None values.
+        ``{"per_episode": [...], "aggregated": {metric: {"point", "ci_low", "ci_high"}}}``; each record
+        holds ``episode_index``, ``score``, ``predicted_label`` and ``is_false_success`` (a result on
+        the private test set drops the last: :func:`published_records`). A metric that is undefined on
+        these episodes (say, AUROC with one class) has None values.
     """
     y_true = np.asarray(y_true).astype(int)
     score = np.asarray(score, dtype=float)
@@ -371,6 +403,26 @@ def score_predictions(
         for e, s, p, t in zip(episode_index, score, predicted_label, y_true, strict=True)
     ]
     return {"per_episode": per_episode, "aggregated": aggregated}
+
+
+def published_records(records: list[dict], split: TestSplit) -> list[dict]:
+    """The per-episode records a result scored on ``split`` may store: without truth on the private set.
+
+    A stored result may be published (a Space's results folder, committed entries); on the private test
+    set its records would carry the labels the set withholds. Every track's result takes its records from
+    here, so this one rule (:func:`~silentfail.eval.leaderboard.answer_key.labels_public`) decides which
+    results carry labels.
+
+    Args:
+        records: Per-episode records as a scorer returns them, each with ``is_false_success``.
+        split: The ground truth they were scored on.
+
+    Returns:
+        ``records`` unchanged on a public set; otherwise copies without ``is_false_success``.
+    """
+    if labels_public(split.test_set):
+        return records
+    return [{k: v for k, v in r.items() if k != "is_false_success"} for r in records]
 
 
 def check_predictions(predictions: pd.DataFrame, path: str | Path, split: TestSplit) -> None:
@@ -420,7 +472,8 @@ def build_result(
         The result dict, shaped like lerobot-eval's eval_info.json. Its ``dataset`` says which set was
         scored (``test_set``: ``"private"``, ``"split"`` or ``"labelled"``, and ``public_dataset``) and
         names the ground truth's folder or key file (``root``) by its name only: a result is published,
-        and the scorer's paths are not.
+        and the scorer's paths are not. For the same reason a result on the private test set records no
+        episode's truth (:func:`published_records`).
     """
     predictions = predictions.sort_values("episode_index", ignore_index=True)
     labels = predictions["predicted_label"].to_numpy() if "predicted_label" in predictions else None
@@ -433,6 +486,7 @@ def build_result(
         confidence=confidence,
         random_state=random_state,
     )
+    scored["per_episode"] = published_records(scored["per_episode"], split)
     return {
         "format": RESULT_FORMAT,
         "submission": name,
@@ -443,6 +497,18 @@ def build_result(
         "bootstrap": bootstrap_protocol(n_resamples, confidence, random_state),
         **scored,
     }
+
+
+def check_out_free(config: ScoreConfig) -> Path:
+    """A scoring job's result file, refused before any work if it exists (a result is never replaced).
+
+    Raises:
+        FileExistsError: If ``config.out`` exists.
+    """
+    out = Path(config.out)
+    if out.exists():
+        raise FileExistsError(f"result file {out} already exists; choose another --out")
+    return out
 
 
 def score_submission(config: ScoreConfig, split: TestSplit | None = None) -> dict:
@@ -463,20 +529,11 @@ def score_submission(config: ScoreConfig, split: TestSplit | None = None) -> dic
         FileNotFoundError: If the dataset, the answer key or the predictions file is missing.
         ValueError: On any problem with the submission, in one line.
     """
-    out = Path(config.out)
-    if out.exists():
-        raise FileExistsError(f"result file {out} already exists; choose another --out")
+    out = check_out_free(config)
     split = split or load_ground_truth(config.root, config.answer_key)
     predictions = read_predictions(config.predictions)
     check_predictions(predictions, config.predictions, split)
-    result = build_result(
-        predictions,
-        split,
-        config.name,
-        Path(config.predictions).name,  # the name only: results are published, submitters' paths are not
-        n_resamples=config.n_resamples,
-        confidence=config.confidence,
-        random_state=config.random_state,
-    )
+    # The file's name only: results are published, submitters' paths are not.
+    result = build_result(predictions, split, config.name, Path(config.predictions).name, **config.bootstrap)
     write_result(result, out)
     return result

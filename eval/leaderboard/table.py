@@ -26,14 +26,16 @@ recomputed numbers and the ground truth's own fingerprint.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 from ..measure.metrics import metric_label
+from .answer_key import TestSplit
 from .groups import (
     PRIMARY_METRIC,
     Comparisons,
+    check_rankable,
+    headroom,
     n_perfect,
     n_tied_with_leader,
     paired_difference,
@@ -46,12 +48,13 @@ from .submission import (
     ScoreConfig,
     bootstrap_protocol,
     check_bootstrap,
+    check_out_free,
     load_ground_truth,
     score_submission,
 )
 
-# Shared with the tracks' tables; the CLI and the page import them from here, as before.
-from .text import difference_text, scored_on
+# Shared with the tracks' tables (text.py); the CLI and the page import difference_text from here, as before.
+from .text import difference_text, group_lines, interval_cell, section_opening, settings_text
 
 # Table columns after rank, name and the difference to the leader: result key, header.
 COLUMNS = tuple(
@@ -130,12 +133,15 @@ class LeaderboardConfig:
         return bootstrap_protocol(self.n_resamples, self.confidence, self.random_state)
 
 
-def rank(entries: list[dict], comparisons: dict[str, Comparisons] | None = None) -> dict[str, list[dict]]:
+def rank(
+    entries: list[dict], truths: dict[str, TestSplit], comparisons: dict[str, Comparisons] | None = None
+) -> dict[str, list[dict]]:
     """Group entries by task and place each task's entries in rank groups (eval/leaderboard/groups.py).
 
     Args:
-        entries: Re-scored entries (:func:`rescore_entries`), or results built from the ground truth:
-            their per-episode truth is used as it stands.
+        entries: Re-scored entries (:func:`rescore_entries`), or results built from the ground truth.
+        truths: Per task, the ground truth the entries were scored on: the rank groups compare them
+            against its labels, never against the entries' own records (a private set's carry none).
         comparisons: Per task, the paired differences kept from earlier rankings (filled in here), for a
             caller that ranks again after each new entry; None keeps none.
 
@@ -144,40 +150,19 @@ def rank(entries: list[dict], comparisons: dict[str, Comparisons] | None = None)
         :func:`~silentfail.eval.leaderboard.groups.rank_groups` annotates it.
 
     Raises:
-        ValueError: If one task's entries were scored on different ground truth or bootstrap settings,
-            or a name repeats.
+        ValueError: As :func:`~silentfail.eval.leaderboard.groups.check_rankable`: a task without
+            ground truth, entries scored on other ground truth or bootstrap settings, a repeated name.
     """
     by_task: dict[str, list[dict]] = {}
     for entry in entries:
         by_task.setdefault(entry["task"], []).append(entry)
     ranked = {}
     for task, group in sorted(by_task.items()):
-        fingerprints = sorted({e["dataset"].get("fingerprint") for e in group}, key=str)
-        if len(fingerprints) > 1:
-            raise ValueError(
-                f"{task} results were scored on different test sets (fingerprints "
-                f"{', '.join(map(str, fingerprints))}); rescore them on one dataset"
-            )
-        names = [e["submission"] for e in group]
-        repeated = sorted({n for n in names if names.count(n) > 1})
-        if repeated:
-            raise ValueError(f"{task}: submission name(s) {', '.join(repeated)} appear more than once")
-        protocols = {json.dumps(e.get("bootstrap"), sort_keys=True) for e in group}
-        if len(protocols) > 1 or not group[0].get("bootstrap"):
-            raise ValueError(
-                f"{task} results were scored with different bootstrap settings: {sorted(protocols)}"
-            )
+        truth = truths.get(task)
+        protocol = check_rankable(group, truth, task)
         kept = None if comparisons is None else comparisons.setdefault(task, Comparisons())
-        ranked[task] = rank_groups(group, group[0]["bootstrap"], kept)
+        ranked[task] = rank_groups(group, truth, protocol, kept)
     return ranked
-
-
-def _cell(value: dict | None) -> str:
-    if not value or value.get("point") is None:
-        return "n/a"
-    if value.get("ci_low") is None or value.get("ci_high") is None:
-        return f"{value['point']:.3f}"
-    return f"{value['point']:.3f} [{value['ci_low']:.3f}, {value['ci_high']:.3f}]"
 
 
 INTRODUCTION = (
@@ -196,28 +181,17 @@ INTRODUCTION = (
 )
 
 
-def _group_lines(group: list[dict]) -> list[str]:
-    lines = [
-        "Rank groups, by the paired difference in balanced accuracy against each group's first entry:",
-        "",
-    ]
-    for number in sorted({e["rank"] for e in group}):
-        members = [e for e in group if e["rank"] == number]
-        opener = next(e for e in members if e["opens_group"])
-        if opener["leader"]:
-            parts = [f"{opener['submission']} (the leader)"]
-        else:
-            apart = opener["separated_from"]
-            parts = [
-                f"{opener['submission']}, separated from {apart['submission']} by {difference_text(apart)}"
-            ]
-        for entry in members:
-            if entry is opener:
-                continue
-            tied = " (equal balanced accuracy)" if entry["vs_opener"]["separated"] else ""
-            parts.append(f"{entry['submission']} {difference_text(entry['vs_opener'])}{tied}")
-        lines.append(f"- **Rank {number}**: " + "; ".join(parts) + ".")
-    return lines
+def headroom_text(leader: dict) -> str:
+    """One line: how far the leader's balanced accuracy is from 1.0, in widths of its own interval."""
+    room = headroom(leader)
+    if room is None:
+        return "**Headroom:** the leader's balanced accuracy has no interval here."
+    widths = "" if room["widths"] is None else f", {room['widths']:.2f} of its width"
+    reach = "its interval reaches 1.000" if room["reaches_one"] else "its interval excludes 1.000"
+    return (
+        f"**Headroom:** the leader is {room['short']:.3f} short of a perfect balanced accuracy, against an "
+        f"interval {room['width']:.3f} wide{widths}; {reach}."
+    )
 
 
 def render_markdown(ranked: dict[str, list[dict]]) -> str:
@@ -240,15 +214,10 @@ def render_markdown(ranked: dict[str, list[dict]]) -> str:
             else ""
         )
         lines += [
-            "",
-            f"## {task}",
-            "",
-            scored_on(dataset.get("test_set"), dataset.get("public_dataset", "")),
+            *section_opening(task, dataset),
             "",
             f"{dataset.get('n_episodes', '?')} test episodes ({dataset.get('n_false_success', '?')} false "
-            f"successes); {round(100 * protocol.get('confidence', 0.95))} % intervals, "
-            f"{protocol.get('n_resamples', '?')} bootstrap resamples; ground truth "
-            f"`{str(dataset.get('fingerprint', ''))[:12]}`; leader **{leader['submission']}**{picked}.",
+            f"successes); {settings_text(dataset, protocol)}; leader **{leader['submission']}**{picked}.",
         ]
         if saturated(group):
             lines += [
@@ -257,18 +226,20 @@ def render_markdown(ranked: dict[str, list[dict]]) -> str:
                 f"({n_perfect(group)} of {len(group)} entries at 1.000): this test set cannot show that any "
                 "entry falls short of a perfect score.",
             ]
+        else:
+            lines += ["", headroom_text(leader)]
         lines += [
             "",
             "| Rank | Submission | Δ vs leader | " + " | ".join(header for _, header in COLUMNS) + " |",
             "|---:|---|---|" + "---|" * len(COLUMNS),
         ]
         for entry in group:
-            cells = [_cell(entry["aggregated"].get(key)) for key, _ in COLUMNS]
+            cells = [interval_cell(entry["aggregated"].get(key)) for key, _ in COLUMNS]
             versus = "leader" if entry["leader"] else difference_text(entry["vs_leader"])
             lines.append(
                 f"| {entry['rank']} | {entry['submission']} | {versus} | " + " | ".join(cells) + " |"
             )
-        lines += ["", *_group_lines(group)]
+        lines += ["", *group_lines(group, "balanced accuracy", tied=" (equal balanced accuracy)")]
     return "\n".join(lines) + "\n"
 
 
@@ -298,7 +269,7 @@ def write_leaderboard(config: LeaderboardConfig) -> Path:
         if task in truths:
             raise ValueError(f"two ground truths for task {task!r}: {truths[task].source} and the entries'")
         truths[task] = split
-    text = render_markdown(rank(rescore_entries(entries, truths, config.protocol))) if entries else ""
+    text = render_markdown(rank(rescore_entries(entries, truths, config.protocol), truths)) if entries else ""
     if track_entries:
         text += ("\n" if text else "") + _render_track_tables(track_entries, truths, config)
     return write_atomic(config.out, text, replace=True)
@@ -325,7 +296,7 @@ def _render_track_tables(entries: list[dict], truths: dict, config: LeaderboardC
         if decision:
             decisions[decision["task"]] = decision
     rescored = rescore_track_entries(entries, truths, calibrations, config.protocol)
-    return render_tracks(rank_tracks(rescored), decisions)
+    return render_tracks(rank_tracks(rescored, truths), decisions)
 
 
 def score_against_leader(config: ScoreConfig, results: str | Path) -> tuple[dict, dict]:
@@ -351,10 +322,9 @@ def score_against_leader(config: ScoreConfig, results: str | Path) -> tuple[dict
         FileNotFoundError: If the dataset, the answer key, the predictions or ``results`` is missing.
         ValueError: If an entry fails re-scoring, the name is taken there, or as ``score_submission``.
     """
-    if Path(config.out).exists():
-        raise FileExistsError(f"result file {config.out} already exists; choose another --out")
+    check_out_free(config)
     split = load_ground_truth(config.root, config.answer_key)
-    protocol = bootstrap_protocol(config.n_resamples, config.confidence, config.random_state)
+    protocol = config.bootstrap
     stored = [e for e in load_entries(results, required=False) if e["task"] == split.task]
     board = rescore_entries(stored, {split.task: split}, protocol)
     taken = [e["path"] for e in board if e["submission"].lower() == config.name.lower()]
@@ -363,14 +333,15 @@ def score_against_leader(config: ScoreConfig, results: str | Path) -> tuple[dict
             f"name {config.name!r} is already an entry for {split.task}: {taken[0]}; choose another --name"
         )
     result = score_submission(config, split=split)
-    leader = next((e for e in rank(board)[split.task] if e["leader"]), None) if board else None
-    placed = rank([*board, result])[split.task]
+    truths = {split.task: split}
+    leader = next((e for e in rank(board, truths)[split.task] if e["leader"]), None) if board else None
+    placed = rank([*board, result], truths)[split.task]
     mine = next(e for e in placed if e["submission"] == result["submission"])
     placing = {
         "task": split.task,
         "leader": leader["submission"] if leader else None,
         "leader_point": leader["aggregated"][PRIMARY_METRIC]["point"] if leader else None,
-        "vs_leader": paired_difference(result, leader, protocol) if leader else None,
+        "vs_leader": paired_difference(result, leader, split, protocol) if leader else None,
         "rank": mine["rank"],
         "n_ranked": len(placed),
         "n_sharing": sum(e["rank"] == mine["rank"] for e in placed) - 1,

@@ -1,4 +1,4 @@
-"""How a leaderboard table words a paired difference and the test set it was scored on.
+"""How a leaderboard table words its cells, a paired difference, its rank groups and its test set.
 
 Shared by the main track's tables (:mod:`.table`) and the other tracks' (:mod:`.track_table`).
 """
@@ -47,3 +47,62 @@ def scored_on(test_set: str, public_dataset: str = "") -> str:
             "self-scoring)."
         )
     raise ValueError(f"test_set must be one of private, split, labelled, got {test_set!r}")
+
+
+def interval_cell(value: dict | None, digits: int = 3) -> str:
+    """A metric's cell: ``point [low, high]`` to ``digits`` decimals.
+
+    The point alone where the interval is undefined, ``n/a`` where the point is.
+    """
+    if not value or value.get("point") is None:
+        return "n/a"
+    if value.get("ci_low") is None or value.get("ci_high") is None:
+        return f"{value['point']:.{digits}f}"
+    return f"{value['point']:.{digits}f} [{value['ci_low']:.{digits}f}, {value['ci_high']:.{digits}f}]"
+
+
+def group_lines(group: list[dict], metric_text: str, tied: str = "") -> list[str]:
+    """The lines below a table that list its rank groups and the difference that decided each.
+
+    Args:
+        group: One table's entries as :func:`~silentfail.eval.leaderboard.groups.rank_groups` returns them.
+        metric_text: The ranking metric as the heading line names it ("balanced accuracy").
+        tied: Appended to an entry that is separated from its group's first entry yet in its group (an
+            equal value of the metric: rule 3); "" appends nothing.
+    """
+    lines = [f"Rank groups, by the paired difference in {metric_text} against each group's first entry:", ""]
+    for number in sorted({e["rank"] for e in group}):
+        members = [e for e in group if e["rank"] == number]
+        opener = next(e for e in members if e["opens_group"])
+        if opener["leader"]:
+            parts = [f"{opener['submission']} (the leader)"]
+        else:
+            apart = opener["separated_from"]
+            parts = [
+                f"{opener['submission']}, separated from {apart['submission']} by {difference_text(apart)}"
+            ]
+        for entry in members:
+            if entry is not opener:
+                note = tied if entry["vs_opener"]["separated"] else ""
+                parts.append(f"{entry['submission']} {difference_text(entry['vs_opener'])}{note}")
+        lines.append(f"- **Rank {number}**: " + "; ".join(parts) + ".")
+    return lines
+
+
+def section_opening(title: str, dataset: dict) -> list[str]:
+    """The lines that open a table's section: its heading, then the set it was scored on.
+
+    Args:
+        title: The heading's text (the task, or the track and task).
+        dataset: The ``dataset`` record of the section's entries (``test_set``, ``public_dataset``).
+    """
+    return ["", f"## {title}", "", scored_on(dataset.get("test_set"), dataset.get("public_dataset", ""))]
+
+
+def settings_text(dataset: dict, protocol: dict) -> str:
+    """The intervals, the resamples and the ground truth's fingerprint, as a section's summary names them."""
+    return (
+        f"{round(100 * protocol.get('confidence', 0.95))} % intervals, "
+        f"{protocol.get('n_resamples', '?')} bootstrap resamples; ground truth "
+        f"`{str(dataset.get('fingerprint', ''))[:12]}`"
+    )

@@ -53,10 +53,13 @@ from .submission import (
     _list,
     _numbers,
     bootstrap_protocol,
+    check_columns_and_index,
     check_coverage,
+    check_out_free,
     check_task,
     dataset_record,
     load_ground_truth,
+    published_records,
     read_table,
 )
 from .tracks import (
@@ -101,27 +104,7 @@ def check_track_frame(df: pd.DataFrame, path: str | Path, track: str) -> pd.Data
     """
     path = Path(path)
     required, optional = COLUMNS[track]
-    df = df.copy()
-    df.columns = [str(c).strip() for c in df.columns]
-    missing = [c for c in required if c not in df.columns]
-    if missing:
-        raise ValueError(
-            f"{path}: missing column(s) {_list(missing)}; the {track} track needs {', '.join(required)}"
-        )
-    extra = [c for c in df.columns if c not in required + optional]
-    if extra:
-        raise ValueError(
-            f"{path}: unexpected column(s) {_list(extra)}; allowed: {', '.join(required + optional)}"
-        )
-    if len(df) == 0:
-        raise ValueError(f"{path}: file has a header but no rows")
-    df = df.reset_index(drop=True)
-    rows = pd.Series([f"row {i + 1}" for i in range(len(df))])
-    index = _numbers(df["episode_index"], "episode_index", path, rows)
-    bad = (index != np.round(index)) | (index < 0)
-    if bad.any():
-        raise ValueError(f"{path}: episode_index must be integers >= 0, bad at {_list(rows[bad])}")
-    out = pd.DataFrame({"episode_index": index.astype(np.int64)})
+    df, rows, out = check_columns_and_index(df, path, required, optional, f"the {track} track needs")
     if track == SUCCESS_ONLY:
         out["split"] = df["split"].astype(str).str.strip().str.lower()
         unknown = out["split"][~out["split"].isin(SPLIT_VALUES)]
@@ -345,7 +328,8 @@ def build_track_result(
         ``task``, ``dataset`` (as the main track's, :func:`.submission.dataset_record`), ``protocol``,
         ``predictions_file``, ``bootstrap``, then the track's own: ``alphas``, ``calibration_set``,
         ``calibration``, ``conformal`` (success-only) or ``prefixes`` (early detection), and
-        ``per_episode`` and ``aggregated``.
+        ``per_episode`` and ``aggregated``; on the private test set the per-episode records carry no
+        truth (:func:`.submission.published_records`).
     """
     truth = dict(zip(split.episode_index.tolist(), split.is_false_success.astype(int).tolist(), strict=True))
     settings = {"n_resamples": n_resamples, "confidence": confidence, "random_state": random_state}
@@ -371,10 +355,12 @@ def build_track_result(
             cal["score"].to_numpy(),
             **settings,
         )
+        scored["per_episode"] = published_records(scored["per_episode"], split)
         return {**head, "alphas": list(ALPHAS), "calibration_set": calibration_record(calibration), **scored}
     wide = frame.pivot(index="episode_index", columns="prefix", values="score").sort_index()[list(PREFIXES)]
     index = wide.index.to_numpy()
     scored = score_early(index, [truth[int(e)] for e in index], wide.to_numpy(), PREFIXES, **settings)
+    scored["per_episode"] = published_records(scored["per_episode"], split)
     return {**head, "prefixes": list(PREFIXES), **scored}
 
 
@@ -412,22 +398,11 @@ def score_track_submission(config: ScoreConfig) -> dict:
         FileNotFoundError: If a file or dataset it needs is missing.
         ValueError: On any problem with the protocol or the predictions, in one line.
     """
-    out = Path(config.out)
-    if out.exists():
-        raise FileExistsError(f"result file {out} already exists; choose another --out")
+    out = check_out_free(config)
     protocol, split, calibration = load_track_truth(config)
     frame = read_track_predictions(config.predictions, protocol.track)
     check_track_predictions(frame, config.predictions, protocol.track, split, calibration)
-    result = build_track_result(
-        frame,
-        protocol,
-        split,
-        calibration,
-        config.name,
-        Path(config.predictions).name,
-        n_resamples=config.n_resamples,
-        confidence=config.confidence,
-        random_state=config.random_state,
-    )
+    name = Path(config.predictions).name
+    result = build_track_result(frame, protocol, split, calibration, config.name, name, **config.bootstrap)
     write_result(result, out)
     return result

@@ -11,14 +11,14 @@ Each track has its own table per regime (task), ranked by the rule of the main t
 
 As on the main track, nothing a result claims is taken on trust (:func:`rescore_track_entry`): each is
 re-scored from its per-episode records against the ground truth (and, success-only, the calibration
-set) it is given, and refused in one line naming its file where a claim differs.
+set) it is given, and refused in one line naming its file where a claim differs. The paired
+differences use that ground truth's labels, never a result's own record of them (a result on the
+private test set records none).
 """
 
 from __future__ import annotations
 
-import json
 import logging
-import math
 from pathlib import Path
 
 import numpy as np
@@ -26,9 +26,17 @@ import pandas as pd
 
 from ..measure import compare, early, metrics
 from .answer_key import TestSplit
-from .groups import Comparisons, Ranking, n_tied_with_leader, rank_groups
-from .submission import _list
-from .text import difference_text, scored_on
+from .groups import (
+    Comparisons,
+    Ranking,
+    as_difference,
+    check_rankable,
+    n_tied_with_leader,
+    ordered_records,
+    rank_groups,
+)
+from .store import read_json_files
+from .text import difference_text, group_lines, interval_cell, section_opening, settings_text
 from .track_scoring import alpha_key, build_track_result, check_track_frame, check_track_predictions
 from .tracks import (
     ALPHAS,
@@ -51,61 +59,38 @@ RANK_ALPHA = 0.1
 _TOLERANCE = 1e-9
 
 
-def _flags(entry: dict, alpha: float) -> np.ndarray:
+def _flags(entry: dict, truth: TestSplit, alpha: float) -> np.ndarray:
     column = [float(a) for a in entry["alphas"]].index(alpha)
-    return np.array([int(r["flagged"][column]) for r in _ordered(entry)])
+    return np.array([int(r["flagged"][column]) for r in ordered_records(entry, truth)])
 
 
-def _ordered(entry: dict) -> list[dict]:
-    records = entry.get("per_episode")
-    if not records:
-        raise ValueError(f"{entry.get('submission')!r} has no per-episode records to compare")
-    return sorted(records, key=lambda r: int(r["episode_index"]))
-
-
-def _same_episodes(a: dict, b: dict) -> np.ndarray:
-    """The shared truth of two entries, checked to be on the same episodes."""
-    ra, rb = _ordered(a), _ordered(b)
-    pairs_a = [(int(r["episode_index"]), bool(r["is_false_success"])) for r in ra]
-    if pairs_a != [(int(r["episode_index"]), bool(r["is_false_success"])) for r in rb]:
-        raise ValueError(
-            f"{a.get('submission')!r} and {b.get('submission')!r} were not scored on the same test episodes"
-        )
-    return np.array([int(t) for _, t in pairs_a])
-
-
-def _as_difference(point: float, low: float, high: float) -> dict:
-    finite = [v + 0.0 if math.isfinite(v) else None for v in (point, low, high)]
-    separated = finite[1] is not None and finite[2] is not None and compare.separated(low, high)
-    return {"point": finite[0], "ci_low": finite[1], "ci_high": finite[2], "separated": separated}
-
-
-def success_only_difference(a: dict, b: dict, protocol: dict, counts: np.ndarray | None) -> dict:
+def success_only_difference(
+    a: dict, b: dict, truth: TestSplit, protocol: dict, counts: np.ndarray | None
+) -> dict:
     """The paired bootstrap difference ``a - b`` in false-success recall at :data:`RANK_ALPHA`."""
-    y = _same_episodes(a, b)
     point, low, high = compare.paired_bootstrap_ci(
         metrics.METRIC_BY_KEY["fs_recall"].function,
-        y,
-        _flags(a, RANK_ALPHA),
-        _flags(b, RANK_ALPHA),
+        truth.is_false_success.astype(int),
+        _flags(a, truth, RANK_ALPHA),
+        _flags(b, truth, RANK_ALPHA),
         n_resamples=protocol["n_resamples"],
         confidence=protocol["confidence"],
         random_state=protocol["random_state"],
         _counts=counts,
     )
-    return _as_difference(point, low, high)
+    return as_difference(point, low, high)
 
 
-def early_difference(a: dict, b: dict, protocol: dict, counts: np.ndarray | None) -> dict:
+def early_difference(a: dict, b: dict, truth: TestSplit, protocol: dict, counts: np.ndarray | None) -> dict:
     """The paired bootstrap difference ``a - b`` in the area under the AUROC-versus-prefix curve."""
-    y = _same_episodes(a, b)
+    y = truth.is_false_success.astype(int)
     if counts is None:
         counts = metrics.resample_counts(len(y), protocol["n_resamples"], protocol["random_state"])
-    scores = [np.array([r["scores"] for r in _ordered(e)], dtype=float) for e in (a, b)]
+    scores = [np.array([r["scores"] for r in ordered_records(e, truth)], dtype=float) for e in (a, b)]
     point, low, high = early.paired_area_difference(
         y, scores[0], scores[1], PREFIXES, counts, protocol["confidence"]
     )
-    return _as_difference(point, low, high)
+    return as_difference(point, low, high)
 
 
 RANKINGS: dict[str, Ranking] = {
@@ -121,15 +106,8 @@ def load_track_entries(results_dir: str | Path) -> list[dict]:
         FileNotFoundError: If the folder does not exist.
         ValueError: If a file is not valid JSON, or a track result lacks a field or names no known track.
     """
-    results_dir = Path(results_dir)
-    if not results_dir.is_dir():
-        raise FileNotFoundError(f"results directory {results_dir} not found")
     entries = []
-    for path in sorted(results_dir.glob("*.json")):
-        try:
-            entry = json.loads(path.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError) as err:
-            raise ValueError(f"{path} is not valid JSON: {err}") from err
+    for path, entry in read_json_files(results_dir):
         if not isinstance(entry, dict) or entry.get("format") != TRACK_RESULT_FORMAT:
             continue
         for key in ("track", "submission", "task", "dataset", "protocol", "per_episode", "aggregated"):
@@ -279,11 +257,15 @@ def rescore_track_entries(
     return out
 
 
-def rank_tracks(entries: list[dict], comparisons: dict | None = None) -> dict[tuple[str, str], list[dict]]:
+def rank_tracks(
+    entries: list[dict], truths: dict[str, TestSplit], comparisons: dict | None = None
+) -> dict[tuple[str, str], list[dict]]:
     """Each (track, task)'s entries in rank groups, by the track's :data:`RANKINGS`.
 
     Args:
         entries: Re-scored track results (or results built from the ground truth).
+        truths: Per task, the ground truth the results were scored on, whose labels the paired
+            differences use (a private set's results record none).
         comparisons: Per (track, task), paired differences kept from earlier rankings; None keeps none.
 
     Returns:
@@ -291,8 +273,8 @@ def rank_tracks(entries: list[dict], comparisons: dict | None = None) -> dict[tu
         :func:`~.groups.rank_groups` annotates it.
 
     Raises:
-        ValueError: If one table's entries were scored on different ground truth or bootstrap settings,
-            or a name repeats within it.
+        ValueError: As :func:`~.groups.check_rankable`: a task without ground truth, one table's entries
+            scored on other ground truth or bootstrap settings, or a name repeated within it.
     """
     tables: dict[tuple[str, str], list[dict]] = {}
     for entry in entries:
@@ -301,27 +283,11 @@ def rank_tracks(entries: list[dict], comparisons: dict | None = None) -> dict[tu
     for (track, task), group in sorted(
         tables.items(), key=lambda kv: (TRACK_NAMES.index(kv[0][0]), kv[0][1])
     ):
-        if len({e["dataset"].get("fingerprint") for e in group}) > 1:
-            raise ValueError(
-                f"{track} {task} results were scored on different test sets; rescore them on one"
-            )
-        names = [e["submission"] for e in group]
-        repeated = sorted({n for n in names if names.count(n) > 1})
-        if repeated:
-            raise ValueError(f"{track} {task}: submission name(s) {_list(repeated)} appear more than once")
-        if len({json.dumps(e.get("bootstrap"), sort_keys=True) for e in group}) > 1:
-            raise ValueError(f"{track} {task} results were scored with different bootstrap settings")
+        truth = truths.get(task)
+        protocol = check_rankable(group, truth, f"{track} {task}")
         kept = None if comparisons is None else comparisons.setdefault((track, task), Comparisons())
-        ranked[(track, task)] = rank_groups(group, group[0]["bootstrap"], kept, RANKINGS[track])
+        ranked[(track, task)] = rank_groups(group, truth, protocol, kept, RANKINGS[track])
     return ranked
-
-
-def _cell(value: dict | None, digits: int = 3) -> str:
-    if not value or value.get("point") is None:
-        return "n/a"
-    if value.get("ci_low") is None or value.get("ci_high") is None:
-        return f"{value['point']:.{digits}f}"
-    return f"{value['point']:.{digits}f} [{value['ci_low']:.{digits}f}, {value['ci_high']:.{digits}f}]"
 
 
 def _prefix_cell(value: dict | None) -> str:
@@ -370,23 +336,6 @@ TRACK_INTRODUCTIONS = {
 }
 
 
-def _group_lines(group: list[dict], metric_text: str) -> list[str]:
-    lines = [f"Rank groups, by the paired difference in {metric_text} against each group's first entry:", ""]
-    for number in sorted({e["rank"] for e in group}):
-        members = [e for e in group if e["rank"] == number]
-        opener = next(e for e in members if e["opens_group"])
-        if opener["leader"]:
-            parts = [f"{opener['submission']} (the leader)"]
-        else:
-            apart = opener["separated_from"]
-            parts = [
-                f"{opener['submission']}, separated from {apart['submission']} by {difference_text(apart)}"
-            ]
-        parts += [f"{e['submission']} {difference_text(e['vs_opener'])}" for e in members if e is not opener]
-        lines.append(f"- **Rank {number}**: " + "; ".join(parts) + ".")
-    return lines
-
-
 def _success_only_table(group: list[dict]) -> list[str]:
     header = ["Rank", "Submission", f"Δ FS recall @ α={RANK_ALPHA:g}", "AUROC"]
     for alpha in ALPHAS:
@@ -396,11 +345,11 @@ def _success_only_table(group: list[dict]) -> list[str]:
         covers = {float(r["alpha"]): r["covers_alpha"] for r in entry.get("conformal") or []}
         cells = [str(entry["rank"]), entry["submission"]]
         cells.append("leader" if entry["leader"] else difference_text(entry["vs_leader"]))
-        cells.append(_cell(entry["aggregated"].get("auroc")))
+        cells.append(interval_cell(entry["aggregated"].get("auroc")))
         for alpha in ALPHAS:
             mark = " ✓" if covers.get(float(alpha)) else " ✗"
-            cells.append(_cell(entry["aggregated"].get(alpha_key("false_alarm_rate", alpha))) + mark)
-            cells.append(_cell(entry["aggregated"].get(alpha_key("fs_recall", alpha))))
+            cells.append(interval_cell(entry["aggregated"].get(alpha_key("false_alarm_rate", alpha))) + mark)
+            cells.append(interval_cell(entry["aggregated"].get(alpha_key("fs_recall", alpha))))
         lines.append("| " + " | ".join(cells) + " |")
     # Every entry shares the calibration set's size, so an infinite threshold is the table's, not an entry's.
     unbounded = sorted(
@@ -425,9 +374,9 @@ def _early_table(group: list[dict]) -> list[str]:
         per_prefix = {int(r["prefix"]): r for r in entry["aggregated"].get("per_prefix") or []}
         cells = [str(entry["rank"]), entry["submission"]]
         cells.append("leader" if entry["leader"] else difference_text(entry["vs_leader"]))
-        cells.append(_cell(entry["aggregated"].get("auroc_area")))
+        cells.append(interval_cell(entry["aggregated"].get("auroc_area")))
         cells.append(_prefix_cell(entry["aggregated"].get("earliest_prefix")))
-        cells += [_cell((per_prefix.get(p) or {}).get("auroc"), 2) for p in PREFIXES]
+        cells += [interval_cell((per_prefix.get(p) or {}).get("auroc"), 2) for p in PREFIXES]
         lines.append("| " + " | ".join(cells) + " |")
     return lines
 
@@ -459,9 +408,7 @@ def render_tracks(ranked: dict[tuple[str, str], list[dict]], decisions: dict[str
             n_test, n_false = dataset.get("n_episodes", 0), dataset.get("n_false_success", 0)
             summary = (
                 f"{n_test} test episodes ({n_test - n_false} true, {n_false} false successes); "
-                f"{round(100 * protocol.get('confidence', 0.95))} % intervals, "
-                f"{protocol.get('n_resamples', '?')} bootstrap resamples; ground truth "
-                f"`{str(dataset.get('fingerprint', ''))[:12]}`"
+                f"{settings_text(dataset, protocol)}"
             )
             if track == SUCCESS_ONLY:
                 cal = group[0].get("calibration_set") or {}
@@ -470,17 +417,12 @@ def render_tracks(ranked: dict[tuple[str, str], list[dict]], decisions: dict[str
                     f"{cal.get('n_train_true', '?')} true successes "
                     f"(`{str(cal.get('fingerprint', ''))[:12]}`)"
                 )
-            lines += [
-                "",
-                f"## {TRACK_TITLES[track]}: {task}",
-                "",
-                scored_on(dataset.get("test_set"), dataset.get("public_dataset", "")),
-            ]
+            lines += section_opening(f"{TRACK_TITLES[track]}: {task}", dataset)
             line = decision_line((decisions or {}).get(task)) if track == EARLY else ""
             if line:
                 lines += ["", line]
             lines += ["", f"{summary}; leader **{leader['submission']}**{picked}.", ""]
             lines += _success_only_table(group) if track == SUCCESS_ONLY else _early_table(group)
             metric_text = f"FS recall at α = {RANK_ALPHA:g}" if track == SUCCESS_ONLY else "AUROC area"
-            lines += ["", *_group_lines(group, metric_text)]
+            lines += ["", *group_lines(group, metric_text)]
     return "\n".join(lines).lstrip("\n") + "\n"

@@ -40,7 +40,7 @@ from ..detectors.oneclass import (
     check_one_class,
 )
 from ..fitting import FitPool, make_detector, shared_pool
-from ..leaderboard.submission import ScoreConfig
+from ..leaderboard.submission import ScoreConfig, load_test_split
 from ..leaderboard.track_scoring import score_track_submission
 from ..leaderboard.track_table import rank_tracks, render_tracks
 from ..leaderboard.tracks import EARLY, SUCCESS_ONLY, SUCCESS_ONLY_TRAINING, Protocol, load_calibration
@@ -221,7 +221,8 @@ def run_tracks(cfg: TracksConfig, fits: FitPool | None = None) -> dict:
                 "seconds": time.perf_counter() - dataset_start,
             }
         )
-    markdown = render_tracks(rank_tracks(results), decisions)
+    truths = {data.task: load_test_split(data.root) for data in datasets}  # the labels the tables rank on
+    markdown = render_tracks(rank_tracks(results, truths), decisions)
     (out / "tracks.md").write_text(markdown)
     record["seconds"] = time.perf_counter() - start
     (out / "tracks.json").write_text(json.dumps(record, indent=1) + "\n")

@@ -50,14 +50,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    parser.add_argument(
-        "--root",
-        action="append",
-        required=True,
-        metavar="DIR",
-        help="dataset root (repeat for several tasks or seeds; a Hub repo id also works)",
-    )
-    parser.add_argument("--out", required=True, metavar="OUT", help="output directory")
+    _add_roots_and_out(parser, "dataset root (repeat for several tasks or seeds; a Hub repo id also works)")
     parser.add_argument(
         "--noise",
         default=",".join(DEFAULT_NOISE),
@@ -73,14 +66,11 @@ def register(subparsers) -> argparse.ArgumentParser:
         metavar="FILE.py:CLASS",
         help="an extra detector class to evaluate (repeatable)",
     )
-    parser.add_argument(
-        "--seed", type=int, default=42, help="classifier, noise and bootstrap seed (default: 42)"
-    )
-    parser.add_argument(
-        "--n-bootstrap",
-        type=int,
-        default=N_RESAMPLES,
-        help="bootstrap resamples, as the leaderboard's scorer (default: %(default)s)",
+    _add_seed_and_bootstrap(
+        parser,
+        "classifier, noise and bootstrap seed (default: 42)",
+        N_RESAMPLES,
+        "bootstrap resamples, as the leaderboard's scorer (default: %(default)s)",
     )
     parser.add_argument(
         "--tolerance-scales",
@@ -103,6 +93,20 @@ def register(subparsers) -> argparse.ArgumentParser:
     register_verify(subparsers)  # `silentfail verify`, whose preflight eval runs first
     register_tracks(subparsers)  # `silentfail tracks`, the leaderboard's extra tracks
     return parser
+
+
+def _add_roots_and_out(parser: argparse.ArgumentParser, root_help: str) -> None:
+    """``--root DIR`` (repeatable, required) and ``--out OUT``, as ``eval`` and ``tracks`` both take them."""
+    parser.add_argument("--root", action="append", required=True, metavar="DIR", help=root_help)
+    parser.add_argument("--out", required=True, metavar="OUT", help="output directory")
+
+
+def _add_seed_and_bootstrap(
+    parser: argparse.ArgumentParser, seed_help: str, n_resamples: int, bootstrap_help: str
+) -> None:
+    """``--seed`` (default 42) and ``--n-bootstrap`` (default ``n_resamples``), as ``eval`` and ``tracks``."""
+    parser.add_argument("--seed", type=int, default=42, help=seed_help)
+    parser.add_argument("--n-bootstrap", type=int, default=n_resamples, help=bootstrap_help)
 
 
 def _scales(text: str) -> tuple[float, ...]:
@@ -213,14 +217,7 @@ def register_tracks(subparsers) -> argparse.ArgumentParser:
         "with the leaderboard's scorer and write their tables: OUT/tracks.md, OUT/tracks.json, "
         "OUT/entries/*.json (docs/tracks.md).",
     )
-    parser.add_argument(
-        "--root",
-        action="append",
-        required=True,
-        metavar="DIR",
-        help="dataset root, one per regime (repeatable)",
-    )
-    parser.add_argument("--out", required=True, metavar="OUT", help="output directory")
+    _add_roots_and_out(parser, "dataset root, one per regime (repeatable)")
     parser.add_argument(
         "--one-class",
         action="append",
@@ -238,9 +235,11 @@ def register_tracks(subparsers) -> argparse.ArgumentParser:
     parser.add_argument(
         "--no-learned", action="store_true", help="skip the learned baselines (the autoencoder and the TCN)"
     )
-    parser.add_argument("--seed", type=int, default=42, help="detector seed and bootstrap seed (default: 42)")
-    parser.add_argument(
-        "--n-bootstrap", type=int, default=N_RESAMPLES, help="bootstrap resamples (default: %(default)s)"
+    _add_seed_and_bootstrap(
+        parser,
+        "detector seed and bootstrap seed (default: 42)",
+        N_RESAMPLES,
+        "bootstrap resamples (default: %(default)s)",
     )
     parser.add_argument("--overwrite", action="store_true", help="replace an earlier run in OUT")
     parser.set_defaults(func=run_tracks)

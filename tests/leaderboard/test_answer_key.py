@@ -198,7 +198,7 @@ def test_result_scored_with_root_is_labelled(tmp_path, tiny_dataset):
         "labelled",
         "silentfail/aloha_transfer",
     )
-    text = render_markdown(rank([result]))
+    text = render_markdown(rank([result], {"transfer": split}))
     assert OPENING["labelled"] in text
 
 
@@ -227,12 +227,12 @@ def test_labelled_line_does_not_depend_on_a_name_and_unknown_set_stops(labels):
         split = make_split(
             "ds", "transfer", np.arange(N), np.ones(N, bool), ~labels, N, public_dataset=public
         )
-        texts.append(render_markdown(rank([_perfect(split)])))
+        texts.append(render_markdown(rank([_perfect(split)], {"transfer": split})))
     assert texts[0] == texts[1] and OPENING["labelled"] in texts[0]
     entry = _perfect(split)
     entry["dataset"]["test_set"] = "public"
     with pytest.raises(ValueError, match="test_set must be one of"):
-        render_markdown(rank([entry]))
+        render_markdown(rank([entry], {"transfer": split}))
     with pytest.raises(ValueError, match="test_set must be one of"):
         make_split("ds", "transfer", np.arange(N), np.ones(N, bool), ~labels, N, test_set="public")
 
@@ -241,7 +241,7 @@ def test_truth_from_entries_keeps_the_set_the_entries_record(tmp_path, labels):
     """A truth rebuilt from entries is the set they record (the table then matches the key's), entries
     that record different sets are refused, and an old entry scored on a key, which cannot say which set,
     is refused; an old entry scored on a dataset folder counts as labelled."""
-    key = load_answer_key(_key(tmp_path / "k.json", labels))
+    key = load_answer_key(_key(tmp_path / "k.json", labels, public="silentfail/aloha_transfer_test"))
     results = tmp_path / "r"
     results.mkdir()
     for name in ("a", "b"):
@@ -249,12 +249,12 @@ def test_truth_from_entries_keeps_the_set_the_entries_record(tmp_path, labels):
     entries = load_entries(results)
     fingerprint = {"transfer": key.fingerprint[:12]}
     truth = recover_truths(entries, fingerprint, results)["transfer"]
-    assert (truth.test_set, truth.public_dataset) == ("private", "silentfail/aloha_transfer_private_test")
+    assert (truth.test_set, truth.public_dataset) == ("split", "silentfail/aloha_transfer_test")
     rescored = rescore_entries(entries, {"transfer": truth}, PROTOCOL)
-    assert render_markdown(rank(rescored)) == render_markdown(
-        rank(rescore_entries(entries, {"transfer": key}, PROTOCOL))
+    assert render_markdown(rank(rescored, {"transfer": truth})) == render_markdown(
+        rank(rescore_entries(entries, {"transfer": key}, PROTOCOL), {"transfer": key})
     )
-    entries[1]["dataset"]["test_set"] = "split"
+    entries[1]["dataset"]["test_set"] = "labelled"
     with pytest.raises(ValueError, match="the transfer entries record different test sets"):
         recover_truths(entries, fingerprint, results)
     for entry in entries:  # as results were written before they recorded their set

@@ -77,7 +77,7 @@ def test_ranking_follows_primary_metric(labels):
         _entry("perfect", transfer, labels.astype(float)),
         _entry("noisy", insertion, _noisy(labels)),
     ]
-    ranked = rank(entries)
+    ranked = rank(entries, {"transfer": transfer, "insertion": insertion})
     assert list(ranked) == ["insertion", "transfer"]
     assert [e["submission"] for e in ranked["transfer"]] == ["perfect", "noisy", "flag_all"]
     points = [e["aggregated"][PRIMARY_METRIC]["point"] for e in ranked["transfer"]]
@@ -98,7 +98,7 @@ def test_equal_balanced_accuracy_shares_one_rank_listed_by_name(labels):
         _entry("a_confident", split, confident),
         _entry("b_unsure", split, unsure),
     ]
-    ranked = rank(entries)["transfer"]
+    ranked = rank(entries, {"transfer": split})["transfer"]
     assert [e["submission"] for e in ranked] == ["a_confident", "b_unsure", "z_unsure"]
     assert [e["rank"] for e in ranked] == [1, 1, 1]
     assert [e["submission"] for e in ranked if e["leader"]] == ["b_unsure"]  # higher AUROC, then name
@@ -121,7 +121,7 @@ def test_identical_entries_tie_and_a_clearly_better_one_ranks_alone(labels):
         _entry("twin_b", split, _decided(labels, 30)),
         _entry("better", split, labels.astype(float)),
     ]
-    ranked = rank(entries)["transfer"]
+    ranked = rank(entries, {"transfer": split})["transfer"]
     assert [(e["submission"], e["rank"]) for e in ranked] == [("better", 1), ("twin_a", 2), ("twin_b", 2)]
     twin_a, twin_b = ranked[1], ranked[2]
     assert twin_a["vs_leader"]["separated"] and twin_a["vs_leader"]["ci_high"] < 0
@@ -141,7 +141,7 @@ def test_rank_groups_walk_down_against_each_groups_first_entry(labels):
         "thirty_two_wrong": _decided(labels, 32),  # its errors contain thirty_wrong's
         "flag_all": np.ones(len(labels)),
     }
-    ranked = rank([_entry(name, split, d) for name, d in decisions.items()])["transfer"]
+    ranked = rank([_entry(name, split, d) for name, d in decisions.items()], {"transfer": split})["transfer"]
     by_name = {e["submission"]: e for e in ranked}
     assert {n: e["rank"] for n, e in by_name.items()} == {
         "perfect": 1,
@@ -164,7 +164,9 @@ def test_rank_groups_walk_down_against_each_groups_first_entry(labels):
     )
     versus = by_name["thirty_two_wrong"]["vs_leader"]
     assert (versus["point"], versus["ci_low"], versus["ci_high"]) == pytest.approx((point, low, high))
-    text = render_markdown(rank([_entry(name, split, d) for name, d in decisions.items()]))
+    text = render_markdown(
+        rank([_entry(name, split, d) for name, d in decisions.items()], {"transfer": split})
+    )
     assert "- **Rank 2**: thirty_wrong, separated from perfect by" in text
     assert "| 3 | flag_all |" in text and "Saturated" not in text
 
@@ -179,12 +181,12 @@ def test_saturated_task_is_labelled(labels):
         _entry("one_wrong", split, _decided(labels, 1)),
     ]
     assert at_ceiling[2]["aggregated"][PRIMARY_METRIC]["ci_high"] == 1.0
-    text = render_markdown(rank(at_ceiling))
+    text = render_markdown(rank(at_ceiling, {"transfer": split}))
     assert "**Saturated:**" in text and "(2 of 3 entries at 1.000)" in text
     assert "picked by name among the 2 entries tied" in text
-    assert [e["rank"] for e in rank(at_ceiling)["transfer"]] == [1, 1, 1]
+    assert [e["rank"] for e in rank(at_ceiling, {"transfer": split})["transfer"]] == [1, 1, 1]
     short = [*at_ceiling, _entry("thirty_wrong", split, _decided(labels, 30))]
-    assert "Saturated" not in render_markdown(rank(short))
+    assert "Saturated" not in render_markdown(rank(short, {"transfer": split}))
 
 
 def test_markdown_shows_every_metric_with_intervals(tmp_path, labels, key):
@@ -209,7 +211,7 @@ def test_repeated_name_is_refused(labels):
     """Two entries with one name in one task are refused."""
     split = _split(labels)
     with pytest.raises(ValueError, match="more than once"):
-        rank([_entry("a", split, labels), _entry("a", split, 1 - labels)])
+        rank([_entry("a", split, labels), _entry("a", split, 1 - labels)], {"transfer": split})
 
 
 def test_empty_or_missing_directory(tmp_path):
@@ -222,9 +224,10 @@ def test_empty_or_missing_directory(tmp_path):
 
 def test_undefined_metric_renders_as_na(labels):
     """A metric that is undefined on the test episodes shows n/a instead of a number."""
-    entry = _entry("a", _split(labels), labels.astype(float))
+    split = _split(labels)
+    entry = _entry("a", split, labels.astype(float))
     entry["aggregated"]["auroc"] = {"point": None, "ci_low": None, "ci_high": None}
-    assert "n/a" in render_markdown(rank([entry]))
+    assert "n/a" in render_markdown(rank([entry], {"transfer": split}))
 
 
 def test_ground_truth_is_required():
@@ -441,7 +444,7 @@ def test_committed_leaderboard_is_its_entries_ranked(tmp_path):
     board = Path(__file__).parents[2] / "eval" / "leaderboard"
     committed = (board / "LEADERBOARD.md").read_text()
     shown = re.findall(SHOWN_FINGERPRINT, committed, flags=re.M)
-    assert sorted(task for task, _ in shown) == ["insertion", "transfer"]
+    assert sorted(task for task, _ in shown) == ["insertion", "insertion_bump", "transfer"]
     config = LeaderboardConfig(
         results=str(board / "entries"),
         out=str(tmp_path / "LEADERBOARD.md"),
@@ -474,3 +477,22 @@ def test_cli_score_prints_the_difference_against_the_current_leader(tmp_path, la
     assert main([*taken, "--name", "LEADER"]) == 2
     assert "is already an entry for transfer" in capsys.readouterr().err
     assert not (tmp_path / "c.json").exists()
+
+
+def test_headroom_is_the_shortfall_against_the_interval_width():
+    """The leader's shortfall from 1.0 is stated in widths of its own interval, and whether it reaches 1.0."""
+    from silentfail.eval.leaderboard.groups import headroom
+    from silentfail.eval.leaderboard.table import headroom_text
+
+    def entry(point, low, high):
+        return {"aggregated": {"balanced_accuracy": {"point": point, "ci_low": low, "ci_high": high}}}
+
+    room = headroom(entry(0.9, 0.85, 0.95))
+    assert room["short"] == pytest.approx(0.1) and room["width"] == pytest.approx(0.1)
+    assert room["widths"] == pytest.approx(1.0) and room["reaches_one"] is False
+    assert "0.100 short" in headroom_text(entry(0.9, 0.85, 0.95)) and "excludes 1.000" in headroom_text(
+        entry(0.9, 0.85, 0.95)
+    )
+    assert headroom(entry(0.98, 0.96, 1.0))["reaches_one"] is True
+    assert headroom(entry(1.0, 1.0, 1.0))["widths"] is None
+    assert headroom(entry(0.9, None, None)) is None

@@ -894,7 +894,9 @@ def _build_locked(cfg: BuildConfig, root: Path, work: Path, progress: bool, stat
             "shards": run.shards_end - run.physics_end,
             "merge": t3 - run.shards_end,
         },
-        per_kept_episode_cpu_s={
+        # Seconds a worker spent per kept episode in each stage, timed by its clock (wall time inside
+        # the worker, so it grows with the machine's load); stage_cpu_s below holds the CPU time.
+        per_kept_episode_worker_s={
             "physics_all_attempts": sum(r["physics_s"] for r in rows) / len(kept),
             "physics_kept_only": kept_physics / len(kept),
             "render": timings["render_s"] / len(kept),

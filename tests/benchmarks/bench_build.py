@@ -551,7 +551,7 @@ def print_report(
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for b in builds:
-        n, per, wall = b["episodes"], b["per_kept_episode_cpu_s"], sum(b["wall_s"].values())
+        n, per, wall = b["episodes"], b["per_kept_episode_worker_s"], sum(b["wall_s"].values())
         print(
             f"| {n} kept | {b['attempts']} | {wall:.1f} | {wall / n:.2f} | {b['tree_cpu_s'] / n:.2f} "
             f"| {per['physics_all_attempts']:.2f} | {per['physics_kept_only']:.2f} "
@@ -718,7 +718,7 @@ def main(argv: list[str] | None = None) -> int:
             # Each build's figures as soon as it ends, so an interrupted run keeps them.
             print(
                 f"  {n} kept: {sum(b['wall_s'].values()):.1f} s wall, {b['tree_cpu_s']:.1f} s CPU, "
-                f"peak tree RSS {b['peak_tree_rss_mb']:.0f} MB, per kept ep {b['per_kept_episode_cpu_s']}",
+                f"peak tree RSS {b['peak_tree_rss_mb']:.0f} MB, per kept ep {b['per_kept_episode_worker_s']}",
                 file=sys.stderr,
                 flush=True,
             )

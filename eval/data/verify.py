@@ -121,7 +121,7 @@ def _first_line(err: BaseException) -> str:
     return text.splitlines()[0] if text else type(err).__name__
 
 
-def _read_info(root: Path, out: list[Problem]) -> dict | None:
+def _read_info(root: Path, out: list[Problem], splits: tuple[str, ...] = contract.SPLITS) -> dict | None:
     try:
         info = schema.read_info(root)
     except FileNotFoundError as err:
@@ -148,7 +148,7 @@ def _read_info(root: Path, out: list[Problem]) -> dict | None:
     except ValueError as err:
         out.append(Problem(path, _first_line(err)))
     try:
-        schema.read_splits(info, root)
+        schema.read_splits(info, root, required=splits)
     except ValueError as err:
         out.append(Problem(path, _first_line(err)))
     return info if not out else None
@@ -337,7 +337,9 @@ def _read_or_report(reader, root: Path, name: str, out: list[Problem]):
     return None
 
 
-def _cheap(root: Path, stop_early: bool) -> tuple[list[Problem], _Layout | None]:
+def _cheap(
+    root: Path, stop_early: bool, splits: tuple[str, ...] = contract.SPLITS
+) -> tuple[list[Problem], _Layout | None]:
     """The cheap checks in order; with ``stop_early`` they end at the first check that found a problem."""
     out: list[Problem] = []
     if not root.is_dir():
@@ -346,7 +348,7 @@ def _cheap(root: Path, stop_early: bool) -> tuple[list[Problem], _Layout | None]
     problem = _build_problem(root)
     if problem is not None:
         return [problem], None
-    info = _read_info(root, out)
+    info = _read_info(root, out, splits)
     if info is None:
         return out, None
     episodes = _read_episodes(root, info, out)
@@ -367,7 +369,7 @@ def _cheap(root: Path, stop_early: bool) -> tuple[list[Problem], _Layout | None]
     return out, _Layout(info, episodes, data_files, video_files, record, attempts)
 
 
-def preflight(root: str | Path) -> None:
+def preflight(root: str | Path, splits: tuple[str, ...] = contract.SPLITS) -> None:
     """The cheap part of :func:`verify`: stop at the first problem, before a command reads anything else.
 
     Checks that no build runs on the root, ``meta/info.json`` (JSON, LeRobot v3, the columns eval needs,
@@ -382,7 +384,7 @@ def preflight(root: str | Path) -> None:
         ValueError: If a file is unreadable or not as a silentfail dataset has it (the message names it).
     """
     root = Path(root).expanduser()
-    problems, _ = _cheap(root, stop_early=True)
+    problems, _ = _cheap(root, stop_early=True, splits=splits)
     if problems:
         error = {"missing": FileNotFoundError, "busy": FileExistsError}.get(problems[0].kind, ValueError)
         raise error(str(problems[0]))

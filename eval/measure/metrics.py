@@ -324,10 +324,10 @@ _FROM_COUNTS: dict[Callable, Callable] = {
     recall_at_false_alarm: _recall_at_false_alarm_from_counts,
 }
 
-# The leaderboard's tracks (eval/leaderboard/tracks.py, docs/tracks.md): the main one (detectors trained
-# on labelled false successes, scoring the finished episode), the success-only one (trained on true
-# successes alone, thresholded by split conformal prediction) and the early-detection one (a score at
-# each prefix of the episode).
+# The leaderboard's tracks (eval/leaderboard/tracks/protocol.py, docs/tracks.md): the main one (detectors
+# trained on labelled false successes, scoring the finished episode), the success-only one (trained on
+# true successes alone, thresholded by split conformal prediction) and the early-detection one (a score
+# at each prefix of the episode).
 MAIN_TRACK, SUCCESS_ONLY_TRACK, EARLY_TRACK = "main", "success_only", "early_detection"
 TRACKS = (MAIN_TRACK, SUCCESS_ONLY_TRACK, EARLY_TRACK)
 

@@ -1,1 +1,1 @@
-"""The eval's outputs: the Markdown report (:mod:`.markdown`, :mod:`.measurement`) and its figures."""
+"""The eval's outputs: results.json read back (:mod:`.results`), the Markdown report and its figures."""

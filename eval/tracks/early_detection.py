@@ -1,6 +1,6 @@
 """The early-detection track's harness: detectors fit and scored on prefixes of the episodes.
 
-At each prefix length ``p`` of :data:`silentfail.eval.leaderboard.tracks.PREFIXES`, every episode is
+At each prefix length ``p`` of :data:`silentfail.eval.leaderboard.tracks.protocol.PREFIXES`, every episode is
 cut to its first ``p`` frames (:func:`prefix_episode`), and each detector is fit on the train split's
 prefixes with their labels and scores the test split's: a monitor at time ``p`` that was trained on
 what monitors at time ``p`` see. A prefix keeps no camera frame (only each episode's final frame is
@@ -30,7 +30,7 @@ from ..detectors import (
 )
 from ..detectors.features import feature_blocks
 from ..fitting import factory, make_detector, submit_split
-from ..leaderboard.tracks import PREFIXES
+from ..leaderboard.tracks.protocol import PREFIXES
 
 logger = logging.getLogger(__name__)
 

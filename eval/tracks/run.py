@@ -3,8 +3,8 @@
 For each dataset (one per regime), the harness runs the success-only baselines
 (:mod:`.success_only`) and the early-detection baselines (:mod:`.early_detection`), writes each as a
 track submission (a predictions file and its protocol), scores it with the leaderboard's own scorer
-against the dataset's test split (:func:`silentfail.eval.leaderboard.track_scoring.score_track_submission`),
-and renders the tracks' tables from those results (:mod:`silentfail.eval.leaderboard.track_table`),
+against the dataset's test split (:func:`silentfail.eval.leaderboard.tracks.scoring.score_track_submission`),
+and renders the tracks' tables from those results (:mod:`silentfail.eval.leaderboard.tracks.table`),
 with where each regime's failure is decided (:mod:`silentfail.eval.data.decision`). Outputs under
 ``OUT``:
 
@@ -40,10 +40,16 @@ from ..detectors.oneclass import (
     check_one_class,
 )
 from ..fitting import FitPool, make_detector, shared_pool
-from ..leaderboard.submission import ScoreConfig, load_test_split
-from ..leaderboard.track_scoring import score_track_submission
-from ..leaderboard.track_table import rank_tracks, render_tracks
-from ..leaderboard.tracks import EARLY, SUCCESS_ONLY, SUCCESS_ONLY_TRAINING, Protocol, load_calibration
+from ..leaderboard.main_track.scoring import ScoreConfig, load_test_split
+from ..leaderboard.tracks.protocol import (
+    EARLY,
+    SUCCESS_ONLY,
+    SUCCESS_ONLY_TRAINING,
+    Protocol,
+    load_calibration,
+)
+from ..leaderboard.tracks.scoring import score_track_submission
+from ..leaderboard.tracks.table import rank_tracks, render_tracks
 from ..measure.metrics import CONFIDENCE, N_RESAMPLES
 from .early_detection import EARLY_DETECTORS, LEARNED_EARLY_DETECTORS, run_early
 from .success_only import run_success_only

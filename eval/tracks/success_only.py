@@ -1,7 +1,7 @@
 """The success-only track's harness: one-class detectors fit on true successes, never shown a label.
 
 For one dataset, the train split's true successes are cut into the track's calibration set
-(:func:`silentfail.eval.leaderboard.tracks.calibration_episodes`) and the rest, the fit set. Each
+(:func:`silentfail.eval.leaderboard.tracks.protocol.calibration_episodes`) and the rest, the fit set. Each
 detector is checked first (:func:`silentfail.eval.detectors.oneclass.check_one_class`: one whose
 ``fit`` asks for labels is refused before anything is fit), then fit on the fit set's episodes alone,
 ``fit(episodes)`` with no second argument, and scores the calibration set and the test split with
@@ -22,7 +22,7 @@ from ..detectors import detector_name
 from ..detectors.features import feature_blocks
 from ..detectors.oneclass import GaussianDensityDetector, anomaly_score, check_one_class
 from ..fitting import make_detector, take
-from ..leaderboard.tracks import calibration_episodes
+from ..leaderboard.tracks.protocol import calibration_episodes
 
 logger = logging.getLogger(__name__)
 

@@ -40,6 +40,11 @@ Usage examples::
     # ... on a Space: the answer keys' JSON (one key or a list) in the secret SILENTFAIL_ANSWER_KEYS.
     silentfail serve --answer-keys-env SILENTFAIL_ANSWER_KEYS --results results --host 0.0.0.0
 
+    # ... taking success-only submissions too: each task's labelled training data (a release's
+    # <repo>_train) gives its calibration set (early-detection submissions need only the key).
+    silentfail serve --answer-key keys/transfer.json --train-root public/transfer/aloha_transfer_train \
+        --results space_results
+
 The submission format is described in ``eval/leaderboard/SUBMITTING.md``.
 """
 
@@ -47,6 +52,7 @@ from __future__ import annotations
 
 import argparse
 
+from silentfail.contract import TRAIN_SPLIT
 from silentfail.eval.data.verify import preflight
 
 
@@ -143,14 +149,22 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "them, read in memory and never written to disk",
     )
     serve.add_argument("--results", required=True, help="directory the scored submissions are stored in")
+    serve.add_argument(
+        "--train-root",
+        action="append",
+        default=[],
+        metavar="DIR",
+        help="labelled training dataset of a task (a release's <repo>_train), whose calibration set lets the "
+        "page take that task's success-only submissions (repeatable)",
+    )
     serve.add_argument("--host", default="127.0.0.1", help="address to listen on (a Space uses 0.0.0.0)")
     serve.add_argument("--port", type=int, default=7860, help="port (default 7860, as on a Space)")
     serve.set_defaults(func=run_serve)
 
 
 def _placing_line(placing: dict, results: str, n_test: int, n_resamples: int) -> str:
-    from silentfail.eval.leaderboard.groups import PRIMARY_METRIC
-    from silentfail.eval.leaderboard.table import difference_text
+    from silentfail.eval.leaderboard.main_track.groups import PRIMARY_METRIC
+    from silentfail.eval.leaderboard.main_track.text import difference_text
 
     shared = f", shared with {placing['n_sharing']} other(s)" if placing["n_sharing"] else ""
     place = f"rank {placing['rank']} of {placing['n_ranked']}{shared}"
@@ -172,13 +186,14 @@ def run_score(args: argparse.Namespace) -> int:
     With ``--results``, also print its paired difference against that directory's current leader and
     the rank it would get there.
     """
-    from silentfail.eval.leaderboard.groups import PRIMARY_METRIC
-    from silentfail.eval.leaderboard.submission import ScoreConfig, score_submission
-    from silentfail.eval.leaderboard.table import score_against_leader
+    from silentfail.eval.leaderboard.main_track.groups import PRIMARY_METRIC
+    from silentfail.eval.leaderboard.main_track.scoring import ScoreConfig, score_submission
+    from silentfail.eval.leaderboard.main_track.table import score_against_leader
 
-    for root in (args.root, args.train_root):
-        if root:
-            preflight(root)  # one line naming the first missing or unreadable file
+    if args.root:
+        preflight(args.root)  # one line naming the first missing or unreadable file
+    if args.train_root:
+        preflight(args.train_root, splits=(TRAIN_SPLIT,))  # a release's <repo>_train has no test split
     config = ScoreConfig(
         root=args.root,
         answer_key=args.answer_key,
@@ -207,8 +222,8 @@ def run_score(args: argparse.Namespace) -> int:
 
 def _score_track(config, results: str) -> int:
     """Score a track submission; print its headline numbers and the result path."""
-    from silentfail.eval.leaderboard.track_scoring import alpha_key, score_track_submission
-    from silentfail.eval.leaderboard.track_table import RANK_ALPHA, RANKINGS
+    from silentfail.eval.leaderboard.tracks.scoring import alpha_key, score_track_submission
+    from silentfail.eval.leaderboard.tracks.table import RANK_ALPHA, RANKINGS
 
     if results:
         raise ValueError(
@@ -229,10 +244,12 @@ def _score_track(config, results: str) -> int:
 
 def run_leaderboard(args: argparse.Namespace) -> int:
     """Re-score and rank the results in a directory and write the Markdown leaderboard."""
-    from silentfail.eval.leaderboard.table import LeaderboardConfig, write_leaderboard
+    from silentfail.eval.leaderboard.publish.markdown import LeaderboardConfig, write_leaderboard
 
-    for root in (*args.root, *args.train_root):
+    for root in args.root:
         preflight(root)
+    for root in args.train_root:
+        preflight(root, splits=(TRAIN_SPLIT,))
     config = LeaderboardConfig(
         results=args.results,
         out=args.out,
@@ -248,7 +265,7 @@ def run_leaderboard(args: argparse.Namespace) -> int:
 
 def run_release(args: argparse.Namespace) -> int:
     """Write the public datasets and the answer key; print where each went."""
-    from silentfail.eval.leaderboard.release import ReleaseConfig, release
+    from silentfail.eval.leaderboard.private_set.release import ReleaseConfig, release
 
     preflight(args.root)
     config = ReleaseConfig(
@@ -266,12 +283,16 @@ def run_release(args: argparse.Namespace) -> int:
 
 def run_serve(args: argparse.Namespace) -> int:
     """Start the submission page and serve it until interrupted."""
-    from silentfail.eval.leaderboard.space import ServeConfig, launch
+    from silentfail.eval.leaderboard.publish.board import ServeConfig
+    from silentfail.eval.leaderboard.publish.space import launch
 
+    for root in args.train_root:
+        preflight(root, splits=(TRAIN_SPLIT,))
     config = ServeConfig(
         answer_keys=tuple(args.answer_key or ()),
         results=args.results,
         answer_keys_env=args.answer_keys_env or "",
+        train_roots=tuple(args.train_root),
     )
     launch(config, host=args.host, port=args.port)
     return 0

@@ -5,7 +5,7 @@ Usage::
     python tests/benchmarks/bench_score.py --answer-key keys/transfer.json [--repeat 3]
     python tests/benchmarks/bench_score.py            # a synthetic 150-episode answer key
 
-It times what the page's Submit button runs, ``Board.submit`` (eval/leaderboard/space.py: read, check,
+It times what the page's Submit button runs, ``Board.submit`` (eval/leaderboard/publish/board.py: read, check,
 score every metric with 2000 bootstrap resamples, store, rank), on a predictions file covering the
 key's test episodes, and the baseline, reading and checking the same file without scoring it
 (``read_predictions`` + ``check_predictions``). It prints both times (best of ``--repeat``) and
@@ -31,9 +31,10 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
 
-    from silentfail.eval.leaderboard.answer_key import load_answer_key, make_split, write_answer_key
-    from silentfail.eval.leaderboard.space import Board, ServeConfig
+    from silentfail.eval.leaderboard.private_set.answer_key import load_answer_key, write_answer_key
+    from silentfail.eval.leaderboard.publish.board import Board, ServeConfig
     from silentfail.eval.leaderboard.submission import check_predictions, read_predictions
+    from silentfail.eval.leaderboard.truth import make_split
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)

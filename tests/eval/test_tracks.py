@@ -12,8 +12,8 @@ from silentfail.eval.data.load import load_task
 from silentfail.eval.detectors import ProprioDetector
 from silentfail.eval.detectors.features import proprio_features
 from silentfail.eval.fitting import Inline
-from silentfail.eval.leaderboard.table import LeaderboardConfig, write_leaderboard
-from silentfail.eval.leaderboard.tracks import load_calibration
+from silentfail.eval.leaderboard.publish.markdown import LeaderboardConfig, write_leaderboard
+from silentfail.eval.leaderboard.tracks.protocol import load_calibration
 from silentfail.eval.tracks.early_detection import prefix_episode, run_early
 from silentfail.eval.tracks.run import TracksConfig, run_tracks
 from silentfail.eval.tracks.success_only import fit_split, run_success_only

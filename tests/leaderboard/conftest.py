@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from silentfail.eval.leaderboard.release import ReleaseConfig, release
+from silentfail.eval.leaderboard.private_set.release import ReleaseConfig, release
 
 # The builds test_release.py and test_private_set.py release, so that one session builds each once.
 from .test_private_set import N_EPISODES, SECRET_SEED

@@ -23,11 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from silentfail.eval.leaderboard.answer_key import make_split, write_answer_key
+from silentfail.eval.leaderboard.private_set.answer_key import write_answer_key
+from silentfail.eval.leaderboard.publish.space import REFUSED  # how the page opens a refusal
+from silentfail.eval.leaderboard.truth import make_split
 
 LOOPBACK = "127.0.0.1"
-REFUSED = "**Refused:**"  # how the page opens the message of a refused upload (space.py)
-# Cells of a table row: rank, name, difference to the leader and the seven metrics (table.py COLUMNS).
+# Cells of a table row: rank, name, difference to the leader and the seven metrics (main_track/table.py
+# COLUMNS).
 ROW_CELLS = 10
 
 
@@ -114,10 +116,15 @@ class Server:
         keys_env: An environment variable's name: the keys' JSON (a list) is put in the server's
             environment under it and the server is given ``--answer-keys-env`` instead of the files, as a
             Space runs it; "" passes ``--answer-key`` per file.
+        train_roots: Labelled training datasets passed as ``--train-root`` (the success-only track's
+            calibration sets).
     """
 
-    def __init__(self, keys: list[Path], results: Path, work: Path, keys_env: str = ""):
+    def __init__(
+        self, keys: list[Path], results: Path, work: Path, keys_env: str = "", train_roots: tuple = ()
+    ):
         self.keys, self.results, self.work, self.keys_env = keys, results, work, keys_env
+        self.train_roots = tuple(train_roots)
         self.port = free_port()
         self.upload_cache = work / "gradio-cache"
         self.process: subprocess.Popen | None = None
@@ -142,6 +149,7 @@ class Server:
         else:
             keys = [arg for key in self.keys for arg in ("--answer-key", str(key))]
         command = [*_silentfail(), "serve", *keys, "--results", str(self.results)]
+        command += [arg for root in self.train_roots for arg in ("--train-root", str(root))]
         command += ["--host", LOOPBACK, "--port", str(self.port)]
         self.work.mkdir(parents=True, exist_ok=True)
         self.log = self.work / f"serve-{self.port}.log"

@@ -4,25 +4,26 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from silentfail.eval.leaderboard.answer_key import (
-    answer_keys_from_env,
-    load_answer_key,
-    make_split,
-    parse_answer_key,
-    write_answer_key,
-)
-from silentfail.eval.leaderboard.rescore import load_entries, recover_truths, rescore_entries
-from silentfail.eval.leaderboard.submission import (
+from silentfail.eval.leaderboard.main_track.rescore import load_entries, recover_truths, rescore_entries
+from silentfail.eval.leaderboard.main_track.scoring import (
     ScoreConfig,
     build_result,
     load_test_split,
     score_submission,
 )
-from silentfail.eval.leaderboard.table import LeaderboardConfig, rank, render_markdown, write_leaderboard
+from silentfail.eval.leaderboard.main_track.table import rank, render_markdown
+from silentfail.eval.leaderboard.private_set.answer_key import (
+    answer_keys_from_env,
+    load_answer_key,
+    parse_answer_key,
+    write_answer_key,
+)
+from silentfail.eval.leaderboard.publish.markdown import LeaderboardConfig, write_leaderboard
+from silentfail.eval.leaderboard.truth import make_split
 
 N = 30
 PROTOCOL = {"n_resamples": 200, "confidence": 0.95, "random_state": 42}
-# The line that opens a task's section, per set (table.py scored_on), for a public dataset named "p/x".
+# The line that opens a task's section, per set (main_track/text.py scored_on), for a public dataset "p/x".
 OPENING = {
     "private": "Scored on **the private test set** `p/x` (labels withheld).",
     "split": "Scored on **the released test split** `p/x` (its source dataset is public, with the labels).",

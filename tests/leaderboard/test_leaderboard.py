@@ -6,11 +6,13 @@ import pandas as pd
 import pytest
 
 from silentfail.cli import leaderboard as leaderboard_cli
-from silentfail.eval.leaderboard.answer_key import load_answer_key, make_split, write_answer_key
-from silentfail.eval.leaderboard.groups import PRIMARY_METRIC
-from silentfail.eval.leaderboard.rescore import load_entries, recover_truths, rescore_entries
-from silentfail.eval.leaderboard.submission import ScoreConfig, build_result, score_submission
-from silentfail.eval.leaderboard.table import LeaderboardConfig, rank, render_markdown, write_leaderboard
+from silentfail.eval.leaderboard.main_track.groups import PRIMARY_METRIC
+from silentfail.eval.leaderboard.main_track.rescore import load_entries, recover_truths, rescore_entries
+from silentfail.eval.leaderboard.main_track.scoring import ScoreConfig, build_result, score_submission
+from silentfail.eval.leaderboard.main_track.table import rank, render_markdown
+from silentfail.eval.leaderboard.private_set.answer_key import load_answer_key, write_answer_key
+from silentfail.eval.leaderboard.publish.markdown import LeaderboardConfig, write_leaderboard
+from silentfail.eval.leaderboard.truth import make_split
 from silentfail.eval.measure import compare, metrics
 from silentfail.eval.measure.metrics import decide
 
@@ -481,8 +483,8 @@ def test_cli_score_prints_the_difference_against_the_current_leader(tmp_path, la
 
 def test_headroom_is_the_shortfall_against_the_interval_width():
     """The leader's shortfall from 1.0 is stated in widths of its own interval, and whether it reaches 1.0."""
-    from silentfail.eval.leaderboard.groups import headroom
-    from silentfail.eval.leaderboard.table import headroom_text
+    from silentfail.eval.leaderboard.main_track.groups import headroom
+    from silentfail.eval.leaderboard.main_track.table import headroom_text
 
     def entry(point, low, high):
         return {"aggregated": {"balanced_accuracy": {"point": point, "ci_low": low, "ci_high": high}}}

@@ -13,13 +13,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from silentfail.eval.leaderboard import tracks
-from silentfail.eval.leaderboard.answer_key import load_answer_key, make_split, write_answer_key
-from silentfail.eval.leaderboard.rescore import load_entries, rescore_entries
-from silentfail.eval.leaderboard.submission import ScoreConfig, score_submission
-from silentfail.eval.leaderboard.table import LeaderboardConfig, rank, write_leaderboard
-from silentfail.eval.leaderboard.track_scoring import score_track_submission
-from silentfail.eval.leaderboard.track_table import load_track_entries, rank_tracks, rescore_track_entries
+from silentfail.eval.leaderboard.main_track.rescore import load_entries, rescore_entries
+from silentfail.eval.leaderboard.main_track.scoring import ScoreConfig, score_submission
+from silentfail.eval.leaderboard.main_track.table import rank
+from silentfail.eval.leaderboard.private_set.answer_key import load_answer_key, write_answer_key
+from silentfail.eval.leaderboard.publish.markdown import LeaderboardConfig, write_leaderboard
+from silentfail.eval.leaderboard.tracks.protocol import EARLY, PREFIXES, Protocol
+from silentfail.eval.leaderboard.tracks.scoring import score_track_submission
+from silentfail.eval.leaderboard.tracks.table import load_track_entries, rank_tracks, rescore_track_entries
+from silentfail.eval.leaderboard.truth import make_split
 from silentfail.eval.measure import metrics
 
 N_RESAMPLES = 200
@@ -42,8 +44,8 @@ def _score(results, key, name, score, track=""):
     protocol = ""
     if track:
         protocol = results.parent / "protocol_early.json"
-        protocol.write_text(json.dumps(tracks.Protocol(track, "train").to_dict()))
-    prefixes = tracks.PREFIXES if track else (None,)
+        protocol.write_text(json.dumps(Protocol(track, "train").to_dict()))
+    prefixes = PREFIXES if track else (None,)
     rows = [(e, p, float(s)) for e, s in zip(key.episode_index, score, strict=True) for p in prefixes]
     table = pd.DataFrame(rows, columns=["episode_index", "prefix", "score"])
     predictions = results.parent / f"{name}_transfer{'_early' if track else ''}.csv"
@@ -90,7 +92,7 @@ def test_private_set_results_record_no_per_episode_label(tmp_path, private_key):
     for key, folder in ((private_key, "results"), (inverted, "results_inverted")):
         results = tmp_path / folder
         _score(results, key, "perfect", fs)
-        _score(results, key, "early-perfect", fs, tracks.EARLY)
+        _score(results, key, "early-perfect", fs, EARLY)
     for name, fields in (("perfect_transfer.json", MAIN_FIELDS), ("early-perfect.json", EARLY_FIELDS)):
         text = (tmp_path / "results" / name).read_text()
         stored, other = json.loads(text), json.loads((tmp_path / "results_inverted" / name).read_text())
@@ -110,8 +112,8 @@ def test_private_set_results_rank_in_groups_from_the_key(tmp_path, private_key, 
     results = tmp_path / "results"
     for name, score in (("perfect", fs), ("inverted", 1 - fs), ("flag-all", np.ones_like(fs))):
         _score(results, private_key, name, score)
-    _score(results, private_key, "early-perfect", fs, tracks.EARLY)
-    _score(results, private_key, "early-inverted", 1 - fs, tracks.EARLY)
+    _score(results, private_key, "early-perfect", fs, EARLY)
+    _score(results, private_key, "early-inverted", 1 - fs, EARLY)
     text = write_leaderboard(_board(results, tmp_path / "lb.md", answer_keys=(str(private_key.source),)))
     text = text.read_text()
     assert "Scored on **the private test set**" in text and "- **Rank 1**: perfect (the leader)" in text
@@ -125,7 +127,7 @@ def test_private_set_results_rank_in_groups_from_the_key(tmp_path, private_key, 
     assert by_name["perfect"]["leader"]
     assert by_name["inverted"]["vs_leader"]["point"] == pytest.approx(expected)
     tracked = rank_tracks(rescore_track_entries(load_track_entries(results), truths, {}, PROTOCOL), truths)
-    early = {e["submission"]: e for e in tracked[(tracks.EARLY, "transfer")]}
+    early = {e["submission"]: e for e in tracked[(EARLY, "transfer")]}
     assert early["early-perfect"]["leader"] and early["early-inverted"]["vs_leader"]["point"] < 0
 
     known = f"transfer={private_key.fingerprint[:12]}"

@@ -33,15 +33,15 @@ import pyarrow.parquet as pq
 import pytest
 
 from silentfail.eval.data.schema import read_parquet
-from silentfail.eval.leaderboard.answer_key import load_answer_key
-from silentfail.eval.leaderboard.release import (
+from silentfail.eval.leaderboard.main_track.scoring import ScoreConfig, score_submission
+from silentfail.eval.leaderboard.private_set.answer_key import load_answer_key
+from silentfail.eval.leaderboard.private_set.release import (
     MIN_SECRET_SEED,
     PUBLIC_FEATURES,
     ReleaseConfig,
     check_public_test,
     release,
 )
-from silentfail.eval.leaderboard.submission import ScoreConfig, score_submission
 
 from .test_release import _flip_labels
 

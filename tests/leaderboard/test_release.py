@@ -10,9 +10,9 @@ import pyarrow.parquet as pq
 import pytest
 
 from silentfail.eval.data.schema import read_parquet
-from silentfail.eval.leaderboard.answer_key import load_answer_key
-from silentfail.eval.leaderboard.release import ReleaseConfig, check_public_test, release
-from silentfail.eval.leaderboard.submission import ScoreConfig, load_test_split, score_submission
+from silentfail.eval.leaderboard.main_track.scoring import ScoreConfig, load_test_split, score_submission
+from silentfail.eval.leaderboard.private_set.answer_key import load_answer_key
+from silentfail.eval.leaderboard.private_set.release import ReleaseConfig, check_public_test, release
 
 
 @pytest.fixture(scope="module")
@@ -194,3 +194,13 @@ def test_public_test_does_not_depend_on_the_labels(source, released, tmp_path):
         load_answer_key(written["answer_key"]).fingerprint
         != load_answer_key(released["answer_key"]).fingerprint
     )
+
+
+def test_preflight_takes_the_release_train_part_for_its_train_split(released):
+    """A release's <repo>_train holds only a train split: the train-root check asks for that one, and
+    the full check (a train and a test split) names the split it lacks."""
+    from silentfail.eval.data.verify import preflight
+
+    preflight(released["train"], splits=("train",))
+    with pytest.raises(ValueError, match="must give a non-empty 'test' split"):
+        preflight(released["train"])

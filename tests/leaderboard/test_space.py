@@ -10,9 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from silentfail.eval.leaderboard.answer_key import make_split, write_answer_key
-from silentfail.eval.leaderboard.rescore import load_entries, recover_truths
-from silentfail.eval.leaderboard.space import Board, ServeConfig, _status
+from silentfail.eval.leaderboard.main_track.rescore import load_entries, recover_truths
+from silentfail.eval.leaderboard.private_set.answer_key import write_answer_key
+from silentfail.eval.leaderboard.publish.board import Board, ServeConfig
+from silentfail.eval.leaderboard.publish.space import _status
+from silentfail.eval.leaderboard.truth import make_split
 
 from .test_leaderboard import SHOWN_FINGERPRINT
 
@@ -185,7 +187,7 @@ def test_page_in_a_real_browser(tmp_path, key, labels):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
 
-    from silentfail.eval.leaderboard.space import launch
+    from silentfail.eval.leaderboard.publish.space import launch
 
     driver = _chrome()
     port = _free_port()
@@ -259,7 +261,7 @@ def test_page_screenshot_shows_the_committed_table(tmp_path):
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import WebDriverWait
 
-    from silentfail.eval.leaderboard.space import launch
+    from silentfail.eval.leaderboard.publish.space import launch
 
     keys = _committed_keys(tmp_path / "private")
     results = tmp_path / "results"
@@ -331,7 +333,7 @@ def test_board_reads_a_real_private_key_from_the_environment(tmp_path, released_
     """`answer_keys_env` serves a real `release --test-set` key held in a variable: the page opens the task
     with the private test set it ranks on, an upload is scored against it and its result names that set
     and the variable, and nothing of the key is written to the results folder."""
-    from silentfail.eval.leaderboard.answer_key import load_answer_key
+    from silentfail.eval.leaderboard.private_set.answer_key import load_answer_key
 
     key_file = released_key("private")
     split = load_answer_key(key_file)
@@ -436,7 +438,7 @@ def test_real_serve_reads_the_private_key_from_a_space_secret(tmp_path, released
     pytest.importorskip("gradio_client", reason="gradio_client is not installed (comes with gradio)")
     import httpx
 
-    from silentfail.eval.leaderboard.answer_key import load_answer_key
+    from silentfail.eval.leaderboard.private_set.answer_key import load_answer_key
 
     from . import serving
 

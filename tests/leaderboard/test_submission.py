@@ -4,15 +4,14 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from silentfail.eval.leaderboard.submission import (
+from silentfail.eval.leaderboard.main_track.scoring import (
     METRICS,
     ScoreConfig,
-    check_task,
     load_test_split,
-    read_predictions,
     score_predictions,
     score_submission,
 )
+from silentfail.eval.leaderboard.submission import check_task, read_predictions
 
 
 @pytest.fixture(scope="module")

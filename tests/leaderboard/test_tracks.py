@@ -7,17 +7,25 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from silentfail.eval.leaderboard import tracks
-from silentfail.eval.leaderboard.submission import ScoreConfig, load_test_split
-from silentfail.eval.leaderboard.table import LeaderboardConfig, write_leaderboard
-from silentfail.eval.leaderboard.track_scoring import (
+from silentfail.eval.leaderboard.main_track.scoring import ScoreConfig, load_test_split
+from silentfail.eval.leaderboard.publish.markdown import LeaderboardConfig, write_leaderboard
+from silentfail.eval.leaderboard.tracks.protocol import (
+    EARLY,
+    PREFIXES,
+    SUCCESS_ONLY,
+    SUCCESS_ONLY_TRAINING,
+    Protocol,
+    calibration_episodes,
+    load_calibration,
+    parse_protocol,
+    read_protocol,
+)
+from silentfail.eval.leaderboard.tracks.scoring import (
     read_track_predictions,
     score_success_only,
     score_track_submission,
 )
 from silentfail.eval.measure import conformal
-
-PREFIXES = tracks.PREFIXES
 
 
 @pytest.fixture(scope="module")
@@ -32,9 +40,7 @@ def split(root):
 
 
 def _protocol(tmp_path, track, changes=None):
-    content = tracks.Protocol(
-        track, "train_true_successes" if track == tracks.SUCCESS_ONLY else "train"
-    ).to_dict()
+    content = Protocol(track, "train_true_successes" if track == SUCCESS_ONLY else "train").to_dict()
     content.update(changes or {})
     path = tmp_path / f"protocol_{track}.json"
     path.write_text(json.dumps({k: v for k, v in content.items() if v is not None}))
@@ -69,8 +75,8 @@ def _score(tmp_path, root, predictions, protocol, name="mine"):
 
 def test_protocols_declare_the_training_data(tmp_path):
     """A success-only protocol declares the train split's true successes and a held-out calibration set."""
-    ok = tracks.parse_protocol(json.loads(_protocol(tmp_path, tracks.SUCCESS_ONLY).read_text()), "p")
-    assert ok.track == tracks.SUCCESS_ONLY and ok.training_data == tracks.SUCCESS_ONLY_TRAINING
+    ok = parse_protocol(json.loads(_protocol(tmp_path, SUCCESS_ONLY).read_text()), "p")
+    assert ok.track == SUCCESS_ONLY and ok.training_data == SUCCESS_ONLY_TRAINING
     bad = [
         (
             {"training_data": "train"},
@@ -83,31 +89,31 @@ def test_protocols_declare_the_training_data(tmp_path):
     ]
     for changes, message in bad:
         with pytest.raises(ValueError, match=message) as refused:
-            tracks.read_protocol(_protocol(tmp_path, tracks.SUCCESS_ONLY, changes))
+            read_protocol(_protocol(tmp_path, SUCCESS_ONLY, changes))
         assert "\n" not in str(refused.value)
     with pytest.raises(ValueError, match="needs prefix_only: true"):
-        tracks.read_protocol(_protocol(tmp_path, tracks.EARLY, {"prefix_only": False}))
+        read_protocol(_protocol(tmp_path, EARLY, {"prefix_only": False}))
 
 
 def test_calibration_set_is_fixed_held_out_true_successes(root):
     """The calibration set is two fifths of the train split's true successes, the same on every call."""
-    calibration = tracks.load_calibration(root)
+    calibration = load_calibration(root)
     assert calibration.n_train_true == 6 and len(calibration.episode_index) == round(0.4 * 6)
-    again = tracks.calibration_episodes(np.arange(8), np.array([0, 0, 1, 1, 1, 1, 1, 1], bool))
+    again = calibration_episodes(np.arange(8), np.array([0, 0, 1, 1, 1, 1, 1, 1], bool))
     np.testing.assert_array_equal(calibration.episode_index, again)
     assert set(again) <= set(range(2, 8))
     with pytest.raises(ValueError, match="at least 2 true successes"):
-        tracks.calibration_episodes([0, 1], [True, False])
+        calibration_episodes([0, 1], [True, False])
 
 
 def test_early_submission_gives_its_known_auroc_per_prefix(tmp_path, root, split):
     """AUROC 0.5 while tied, 0 where inverted, 1 from the truth on; the earliest prefix is 200."""
-    result = _score(tmp_path, root, _early_csv(tmp_path, split), _protocol(tmp_path, tracks.EARLY))
+    result = _score(tmp_path, root, _early_csv(tmp_path, split), _protocol(tmp_path, EARLY))
     aurocs = [row["auroc"]["point"] for row in result["aggregated"]["per_prefix"]]
     assert aurocs == [0.5, 0.5, 0.0, 1.0, 1.0, 1.0, 1.0, 1.0]
     assert result["aggregated"]["earliest_prefix"]["point"] == 200
     assert result["aggregated"]["auroc_area"]["point"] == pytest.approx((0.5 + 0.25 + 0.5 + 4) * 50 / 350)
-    assert result["track"] == tracks.EARLY and result["prefixes"] == list(PREFIXES)
+    assert result["track"] == EARLY and result["prefixes"] == list(PREFIXES)
     assert json.loads((tmp_path / "mine.json").read_text()) == result
 
 
@@ -116,16 +122,16 @@ def test_missing_prefix_is_refused_in_one_line(tmp_path, split):
     episode = int(split.episode_index[1])
     path = _early_csv(tmp_path, split, drop=(episode, 250))
     with pytest.raises(ValueError, match=f"missing prefix 250 for 1 episode\\(s\\): {episode};") as refused:
-        read_track_predictions(path, tracks.EARLY)
+        read_track_predictions(path, EARLY)
     assert "\n" not in str(refused.value)
     unknown = tmp_path / "unknown.csv"
     unknown.write_text("episode_index,prefix,score\n8,75,0.1\n")
     with pytest.raises(ValueError, match="prefix must be one of 50, 100"):
-        read_track_predictions(unknown, tracks.EARLY)
+        read_track_predictions(unknown, EARLY)
 
 
 def _success_csv(tmp_path, root, split, calibration_scores=None, extra=()):
-    calibration = tracks.load_calibration(root)
+    calibration = load_calibration(root)
     cal = calibration_scores if calibration_scores is not None else np.zeros(len(calibration.episode_index))
     rows = [("calibration", e, s) for e, s in zip(calibration.episode_index, cal, strict=True)]
     rows += [
@@ -139,10 +145,10 @@ def _success_csv(tmp_path, root, split, calibration_scores=None, extra=()):
 
 def test_success_only_submission_is_checked_against_the_calibration_set(tmp_path, root, split):
     """Calibration rows must be the track's calibration set exactly; a train false success is refused."""
-    protocol = _protocol(tmp_path, tracks.SUCCESS_ONLY)
+    protocol = _protocol(tmp_path, SUCCESS_ONLY)
     result = _score(tmp_path, root, _success_csv(tmp_path, root, split), protocol)
     assert result["aggregated"]["auroc"]["point"] == 1.0
-    assert result["calibration_set"]["fingerprint"] == tracks.load_calibration(root).fingerprint
+    assert result["calibration_set"]["fingerprint"] == load_calibration(root).fingerprint
     # Two calibration episodes are too few for a finite threshold at either alpha: nothing is flagged.
     assert [r["threshold"] for r in result["conformal"]] == [None, None]
     assert result["aggregated"]["false_alarm_rate@0.1"]["point"] == 0.0
@@ -156,7 +162,7 @@ def test_success_only_submission_is_checked_against_the_calibration_set(tmp_path
             protocol,
             "b",
         )
-    wrong = _protocol(tmp_path, tracks.SUCCESS_ONLY, {"training_data": "train"})
+    wrong = _protocol(tmp_path, SUCCESS_ONLY, {"training_data": "train"})
     with pytest.raises(ValueError, match="training_data must be"):
         _score(tmp_path, root, _success_csv(tmp_path, root, split), wrong, "c")
     assert not (tmp_path / "b.json").exists() and not (tmp_path / "c.json").exists()
@@ -181,10 +187,8 @@ def test_leaderboard_rescores_track_results_and_refuses_an_edited_one(tmp_path, 
     """The leaderboard tables track results re-scored from their records; an edited number is refused."""
     results = tmp_path / "results"
     results.mkdir()
-    _score(results, root, _early_csv(tmp_path, split), _protocol(tmp_path, tracks.EARLY), "early-a")
-    _score(
-        results, root, _success_csv(tmp_path, root, split), _protocol(tmp_path, tracks.SUCCESS_ONLY), "succ-a"
-    )
+    _score(results, root, _early_csv(tmp_path, split), _protocol(tmp_path, EARLY), "early-a")
+    _score(results, root, _success_csv(tmp_path, root, split), _protocol(tmp_path, SUCCESS_ONLY), "succ-a")
     out = tmp_path / "board.md"
     config = LeaderboardConfig(results=str(results), out=str(out), roots=(str(root),), n_resamples=200)
     text = write_leaderboard(config).read_text()
@@ -201,17 +205,17 @@ def test_leaderboard_rescores_track_results_and_refuses_an_edited_one(tmp_path, 
 def test_answer_key_and_released_train_part_score_as_the_labelled_dataset(tmp_path, root, split):
     """Against a release's answer key, with its train part for the calibration set, a success-only
     submission scores as it does against the labelled dataset (the test rows re-indexed as released)."""
-    from silentfail.eval.leaderboard.answer_key import load_answer_key
-    from silentfail.eval.leaderboard.release import ReleaseConfig, release
+    from silentfail.eval.leaderboard.private_set.answer_key import load_answer_key
+    from silentfail.eval.leaderboard.private_set.release import ReleaseConfig, release
 
     written = release(
         ReleaseConfig(
             root=str(root), out=str(tmp_path / "public"), answer_key=str(tmp_path / "keys" / "t.json")
         )
     )
-    assert tracks.load_calibration(written["train"]).fingerprint == tracks.load_calibration(root).fingerprint
+    assert load_calibration(written["train"]).fingerprint == load_calibration(root).fingerprint
     key = load_answer_key(written["answer_key"])
-    protocol = _protocol(tmp_path, tracks.SUCCESS_ONLY)
+    protocol = _protocol(tmp_path, SUCCESS_ONLY)
     labelled = _score(tmp_path, root, _success_csv(tmp_path, root, split), protocol, "labelled")
     released = _success_csv(tmp_path, root, key)
     config = ScoreConfig(

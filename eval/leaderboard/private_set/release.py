@@ -44,8 +44,9 @@ import numpy as np
 
 from silentfail import contract
 
-from ..data import schema
-from .answer_key import make_split, write_answer_key
+from ...data import schema
+from ..truth import make_split
+from .answer_key import write_answer_key
 
 logger = logging.getLogger(__name__)
 

@@ -1,4 +1,4 @@
-"""The leaderboard: scored submissions ranked per task in rank groups, rendered as Markdown.
+"""The main track's table: scored submissions ranked per task in rank groups, rendered as Markdown.
 
 Primary metric: **balanced accuracy**, the mean of false-success recall and true-success recall at
 the submission's own decision (``score > 0.5``, the rule of eval/measure/metrics.py ``decide``, or its
@@ -12,9 +12,9 @@ the submission's own decision (``score > 0.5``, the rule of eval/measure/metrics
   cannot be the primary one; AUROC picks the leader among equal balanced accuracies and is shown with
   the rest.
 
-Every metric is shown with its bootstrap interval. Positions are rank groups (eval/leaderboard/groups.py):
-entries share a rank where the paired bootstrap difference in balanced accuracy on the shared test
-episodes does not separate them, and each entry's paired difference against the leader is shown.
+Every metric is shown with its bootstrap interval. Positions are rank groups (:mod:`.groups`): entries
+share a rank where the paired bootstrap difference in balanced accuracy on the shared test episodes does
+not separate them, and each entry's paired difference against the leader is shown.
 
 Nothing an entry claims is taken on trust. Each entry is re-scored from its per-episode predictions
 against the ground truth the leaderboard is given (a labelled dataset's test split or an answer key,
@@ -26,11 +26,10 @@ recomputed numbers and the ground truth's own fingerprint.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
-from ..measure.metrics import metric_label
-from .answer_key import TestSplit
+from ...measure.metrics import metric_label
+from ..truth import TestSplit
 from .groups import (
     PRIMARY_METRIC,
     Comparisons,
@@ -42,18 +41,8 @@ from .groups import (
     rank_groups,
     saturated,
 )
-from .rescore import load_entries, load_truths, recover_truths, rescore_entries
-from .store import write_atomic
-from .submission import (
-    ScoreConfig,
-    bootstrap_protocol,
-    check_bootstrap,
-    check_out_free,
-    load_ground_truth,
-    score_submission,
-)
-
-# Shared with the tracks' tables (text.py); the CLI and the page import difference_text from here, as before.
+from .rescore import load_entries, rescore_entries
+from .scoring import ScoreConfig, check_out_free, load_ground_truth, score_submission
 from .text import difference_text, group_lines, interval_cell, section_opening, settings_text
 
 # Table columns after rank, name and the difference to the leader: result key, header.
@@ -71,72 +60,10 @@ COLUMNS = tuple(
 )
 
 
-def parse_known_fingerprint(text: str) -> tuple[str, str]:
-    """Split ``TASK=FINGERPRINT`` (the leaderboard's ``--truth-from-entries``).
-
-    Raises:
-        ValueError: If it is not shaped so.
-    """
-    task, sep, known = str(text).partition("=")
-    if not sep or not task.strip() or not known.strip():
-        raise ValueError(f"truth_from_entries must be TASK=FINGERPRINT, got {text!r}")
-    return task.strip(), known.strip()
-
-
-@dataclass(frozen=True)
-class LeaderboardConfig:
-    """A leaderboard job.
-
-    Attributes:
-        results: Directory of result JSON files written by ``silentfail score``.
-        out: Markdown file to write (replaced if it exists: it is derived from ``results``).
-        roots: Labelled dataset roots whose test splits are the ground truth, one per task.
-        answer_keys: Answer keys from ``silentfail release``, one per task (with ``roots``, at most one
-            source per task).
-        truth_from_entries: ``TASK=FINGERPRINT`` items: that task's ground truth is rebuilt from its
-            entries' per-episode labels, which must all agree, and accepted only if it has that
-            fingerprint (the one a table made from the dataset printed; at least 12 hex digits).
-        n_resamples: Bootstrap resamples every entry must have been scored with.
-        confidence: Interval confidence level every entry must have been scored with.
-        random_state: Bootstrap seed every entry must have been scored with.
-        train_roots: Labelled training datasets (a release's ``<repo>_train``) of tasks scored with an
-            answer key, whose calibration sets the success-only results are checked against (a
-            root's own train split serves its task).
-    """
-
-    results: str
-    out: str
-    roots: tuple[str, ...] = ()
-    answer_keys: tuple[str, ...] = ()
-    truth_from_entries: tuple[str, ...] = ()
-    n_resamples: int = 2000
-    confidence: float = 0.95
-    random_state: int = 42
-    train_roots: tuple[str, ...] = ()
-
-    def __post_init__(self):
-        """Validate values."""
-        for field_name in ("results", "out"):
-            if not str(getattr(self, field_name)):
-                raise ValueError(f"{field_name} must be a path, got ''")
-        for field_name in ("roots", "answer_keys", "truth_from_entries", "train_roots"):
-            object.__setattr__(self, field_name, tuple(str(v) for v in getattr(self, field_name)))
-        if not self.roots and not self.answer_keys and not self.truth_from_entries:
-            raise ValueError("roots, answer_keys or truth_from_entries must name the ground truth, got none")
-        for item in self.truth_from_entries:
-            parse_known_fingerprint(item)
-        check_bootstrap(self.n_resamples, self.confidence)
-
-    @property
-    def protocol(self) -> dict:
-        """The bootstrap settings, in a result's ``bootstrap`` shape."""
-        return bootstrap_protocol(self.n_resamples, self.confidence, self.random_state)
-
-
 def rank(
     entries: list[dict], truths: dict[str, TestSplit], comparisons: dict[str, Comparisons] | None = None
 ) -> dict[str, list[dict]]:
-    """Group entries by task and place each task's entries in rank groups (eval/leaderboard/groups.py).
+    """Group entries by task and place each task's entries in rank groups (:mod:`.groups`).
 
     Args:
         entries: Re-scored entries (:func:`rescore_entries`), or results built from the ground truth.
@@ -147,10 +74,10 @@ def rank(
 
     Returns:
         Task to its entries in listing order (rank, then name), each annotated as
-        :func:`~silentfail.eval.leaderboard.groups.rank_groups` annotates it.
+        :func:`~.groups.rank_groups` annotates it.
 
     Raises:
-        ValueError: As :func:`~silentfail.eval.leaderboard.groups.check_rankable`: a task without
+        ValueError: As :func:`~.groups.check_rankable`: a task without
             ground truth, entries scored on other ground truth or bootstrap settings, a repeated name.
     """
     by_task: dict[str, list[dict]] = {}
@@ -243,62 +170,6 @@ def render_markdown(ranked: dict[str, list[dict]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_leaderboard(config: LeaderboardConfig) -> Path:
-    """Read, re-score, rank and render every result in ``config.results`` into ``config.out``.
-
-    Every entry is re-scored against the ground truth of ``config`` (its roots, answer keys and
-    truths rebuilt from the entries) first; the file is then written whole (through a temporary file,
-    :func:`~silentfail.eval.leaderboard.store.write_atomic`), never half-replaced.
-
-    Returns:
-        The path written.
-
-    Raises:
-        FileNotFoundError: If the results directory is missing.
-        ValueError: As :func:`load_entries`, :func:`recover_truths`, :func:`rescore_entries` and
-            :func:`rank`, or if two sources give one task's ground truth.
-    """
-    from .track_table import load_track_entries
-
-    truths = load_truths(config.roots, config.answer_keys)
-    track_entries = load_track_entries(config.results)
-    # A folder of track results alone is a leaderboard too (the tracks' tables without the main one's).
-    entries = load_entries(config.results, required=not track_entries)
-    known = dict(parse_known_fingerprint(item) for item in config.truth_from_entries)
-    for task, split in recover_truths(entries + track_entries, known, config.results).items():
-        if task in truths:
-            raise ValueError(f"two ground truths for task {task!r}: {truths[task].source} and the entries'")
-        truths[task] = split
-    text = render_markdown(rank(rescore_entries(entries, truths, config.protocol), truths)) if entries else ""
-    if track_entries:
-        text += ("\n" if text else "") + _render_track_tables(track_entries, truths, config)
-    return write_atomic(config.out, text, replace=True)
-
-
-def _render_track_tables(entries: list[dict], truths: dict, config: LeaderboardConfig) -> str:
-    """The tracks' tables of ``entries``, re-scored against ``truths`` (eval/leaderboard/track_table.py).
-
-    The calibration sets come from the roots' and training roots' train splits, read only when a
-    success-only result needs one; where each failure is decided, from the roots.
-    """
-    from ..data.decision import read_decision
-    from .track_table import rank_tracks, render_tracks, rescore_track_entries
-    from .tracks import SUCCESS_ONLY, load_calibration
-
-    calibrations = {}
-    if any(e["track"] == SUCCESS_ONLY for e in entries):
-        for root in (*config.roots, *config.train_roots):
-            calibration = load_calibration(root)
-            calibrations[calibration.task] = calibration
-    decisions = {}
-    for root in config.roots:
-        decision = read_decision(root)
-        if decision:
-            decisions[decision["task"]] = decision
-    rescored = rescore_track_entries(entries, truths, calibrations, config.protocol)
-    return render_tracks(rank_tracks(rescored, truths), decisions)
-
-
 def score_against_leader(config: ScoreConfig, results: str | Path) -> tuple[dict, dict]:
     """Score a submission as ``score_submission`` does, and place it among the entries of ``results``.
 
@@ -314,7 +185,7 @@ def score_against_leader(config: ScoreConfig, results: str | Path) -> tuple[dict
         ``(result, placing)``: the result written to ``config.out``, and ``placing`` with ``task``,
         ``leader`` (the current leader's name, None without entries), ``leader_point`` (its balanced
         accuracy), ``vs_leader`` (the paired difference of the new entry against it, see
-        :func:`~silentfail.eval.leaderboard.groups.paired_difference`), and ``rank``, ``n_ranked`` and
+        :func:`~.groups.paired_difference`), and ``rank``, ``n_ranked`` and
         ``n_sharing`` (others with that rank) with the new entry added.
 
     Raises:

@@ -1,8 +1,8 @@
 """The leaderboard's two extra tracks: what each asks of a submission, and the rules they share.
 
 Besides the main track (a detector trained on labelled false successes scores the finished episode:
-:mod:`.submission`), two tracks score what practitioners more often have, on every published regime
-and on the same test split and scorer (docs/tracks.md):
+:mod:`silentfail.eval.leaderboard.main_track.scoring`), two tracks score what practitioners more often
+have, on every published regime and on the same test split and scorer (docs/tracks.md):
 
 * **success-only** (:data:`SUCCESS_ONLY`): the detector is trained on the training split's true
   successes alone (``gt_success`` true), without labels and without any false success. Its anomaly
@@ -37,9 +37,9 @@ import numpy as np
 
 from silentfail import contract
 
-from ..data import schema
-from ..measure import conformal, early
-from ..measure.metrics import EARLY_TRACK, SUCCESS_ONLY_TRACK
+from ...data import schema
+from ...measure import conformal, early
+from ...measure.metrics import EARLY_TRACK, SUCCESS_ONLY_TRACK
 
 SUCCESS_ONLY, EARLY = SUCCESS_ONLY_TRACK, EARLY_TRACK
 TRACK_NAMES = (SUCCESS_ONLY, EARLY)

@@ -1,6 +1,6 @@
 """Track submissions: their file formats, their validation, and scoring them into results.
 
-A track submission (:mod:`.tracks`) is a predictions table plus its protocol. The tables, CSV or
+A track submission (:mod:`.protocol`) is a predictions table plus its protocol. The tables, CSV or
 parquet, one row per scored item:
 
 **success-only** (``silentfail score --protocol P.json``): every calibration episode and every test
@@ -16,7 +16,7 @@ score            the anomaly score, any finite number, higher for a likelier fal
 task             optional; when present every row must name the dataset's task
 ===============  =====================================================================================
 
-**early detection**: every test episode at every prefix of :data:`.tracks.PREFIXES`, once each
+**early detection**: every test episode at every prefix of :data:`.protocol.PREFIXES`, once each
 
 ===============  =====================================================================================
 column           meaning
@@ -29,7 +29,7 @@ task             optional, as above
 
 Only the order of the scores counts (AUROC, recall at a false-alarm rate, an order statistic), so
 they need not be probabilities. Every problem stops the scorer with one line naming it, as the main
-track's checks do (:mod:`.submission`).
+track's checks do (:mod:`silentfail.eval.leaderboard.submission`).
 
 Scoring: success-only thresholds the test scores at the conformal threshold of the calibration scores
 for each alpha (:mod:`silentfail.eval.measure.conformal`) and reports the realized false-alarm rate on
@@ -45,24 +45,26 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..measure import conformal, early, metrics
-from .answer_key import TestSplit
-from .store import write_result
-from .submission import (
+from ...measure import conformal, early, metrics
+from ..main_track.scoring import (
     ScoreConfig,
-    _list,
-    _numbers,
     bootstrap_protocol,
-    check_columns_and_index,
-    check_coverage,
     check_out_free,
-    check_task,
     dataset_record,
     load_ground_truth,
     published_records,
+)
+from ..store import write_result
+from ..submission import (
+    check_columns_and_index,
+    check_coverage,
+    check_task,
+    listed,
+    numeric_column,
     read_table,
 )
-from .tracks import (
+from ..truth import TestSplit
+from .protocol import (
     ALPHAS,
     EARLY,
     PREFIXES,
@@ -92,7 +94,7 @@ def check_track_frame(df: pd.DataFrame, path: str | Path, track: str) -> pd.Data
     Args:
         df: The rows (cells may be text, as read from a CSV).
         path: What to name in messages.
-        track: :data:`.tracks.SUCCESS_ONLY` or :data:`.tracks.EARLY`.
+        track: :data:`.protocol.SUCCESS_ONLY` or :data:`.protocol.EARLY`.
 
     Returns:
         The normalized frame: int64 ``episode_index``, float64 ``score``, str ``split`` or int64
@@ -109,24 +111,24 @@ def check_track_frame(df: pd.DataFrame, path: str | Path, track: str) -> pd.Data
         out["split"] = df["split"].astype(str).str.strip().str.lower()
         unknown = out["split"][~out["split"].isin(SPLIT_VALUES)]
         if len(unknown):
-            raise ValueError(f"{path}: split must be calibration or test, got {_list(sorted(set(unknown)))}")
+            raise ValueError(f"{path}: split must be calibration or test, got {listed(sorted(set(unknown)))}")
         keys = ["split", "episode_index"]
     else:
-        prefix = _numbers(df["prefix"], "prefix", path, rows)
+        prefix = numeric_column(df["prefix"], "prefix", path, rows)
         bad = ~np.isin(prefix, PREFIXES)
         if bad.any():
             shown = [f"{r} ({p:g})" for r, p in zip(rows[bad], prefix[bad], strict=True)]
             raise ValueError(
-                f"{path}: prefix must be one of {', '.join(map(str, PREFIXES))}, got {_list(shown)}"
+                f"{path}: prefix must be one of {', '.join(map(str, PREFIXES))}, got {listed(shown)}"
             )
         out["prefix"] = prefix.astype(np.int64)
         keys = ["episode_index", "prefix"]
     repeated = out[out.duplicated(keys)]
     if len(repeated):
         shown = [" ".join(f"{k} {v}" for k, v in zip(keys, r, strict=True)) for r in repeated[keys].values]
-        raise ValueError(f"{path}: repeated row(s) for {_list(shown)}")
+        raise ValueError(f"{path}: repeated row(s) for {listed(shown)}")
     where = pd.Series([f"{k} {v}" for k, v in zip(out[keys[0]], out[keys[1]], strict=True)])
-    out["score"] = _numbers(df["score"], "score", path, where)
+    out["score"] = numeric_column(df["score"], "score", path, where)
     if "task" in df.columns:
         out["task"] = df["task"].astype(str).str.strip()
     if track == EARLY:
@@ -135,7 +137,7 @@ def check_track_frame(df: pd.DataFrame, path: str | Path, track: str) -> pd.Data
             lacking = have.index[[p not in s for s in have]].tolist()
             if lacking:
                 raise ValueError(
-                    f"{path}: missing prefix {p} for {len(lacking)} episode(s): {_list(lacking)}; every "
+                    f"{path}: missing prefix {p} for {len(lacking)} episode(s): {listed(lacking)}; every "
                     f"episode needs a score at each of {', '.join(map(str, PREFIXES))}"
                 )
     return out.sort_values(keys, ignore_index=True)
@@ -180,11 +182,11 @@ def check_track_predictions(
     extra, missing = sorted(given - wanted), sorted(wanted - given)
     if extra:
         raise ValueError(
-            f"{path}: calibration episode(s) {_list(extra)} are not in the track's calibration set "
+            f"{path}: calibration episode(s) {listed(extra)} are not in the track's calibration set "
             f"({len(wanted)} held-out true successes of the train split; `silentfail tracks` lists them)"
         )
     if missing:
-        raise ValueError(f"{path}: missing {len(missing)} calibration episode(s): {_list(missing)}")
+        raise ValueError(f"{path}: missing {len(missing)} calibration episode(s): {listed(missing)}")
 
 
 def _clean(value):
@@ -324,12 +326,13 @@ def build_track_result(
     """Score checked track predictions (:func:`check_track_predictions`) into a result dict.
 
     Returns:
-        The result: ``format`` (:data:`.tracks.TRACK_RESULT_FORMAT`), ``track``, ``submission``,
-        ``task``, ``dataset`` (as the main track's, :func:`.submission.dataset_record`), ``protocol``,
+        The result: ``format`` (:data:`.protocol.TRACK_RESULT_FORMAT`), ``track``, ``submission``,
+        ``task``, ``dataset`` (as the main track's,
+        :func:`~silentfail.eval.leaderboard.main_track.scoring.dataset_record`), ``protocol``,
         ``predictions_file``, ``bootstrap``, then the track's own: ``alphas``, ``calibration_set``,
         ``calibration``, ``conformal`` (success-only) or ``prefixes`` (early detection), and
         ``per_episode`` and ``aggregated``; on the private test set the per-episode records carry no
-        truth (:func:`.submission.published_records`).
+        truth (:func:`~silentfail.eval.leaderboard.main_track.scoring.published_records`).
     """
     truth = dict(zip(split.episode_index.tolist(), split.is_false_success.astype(int).tolist(), strict=True))
     settings = {"n_resamples": n_resamples, "confidence": confidence, "random_state": random_state}

@@ -1,7 +1,7 @@
 """The tracks' tables: track results re-scored, ranked in rank groups per regime, and rendered.
 
 Each track has its own table per regime (task), ranked by the rule of the main track
-(eval/leaderboard/groups.py) with its own metric and paired difference:
+(eval/leaderboard/main_track/groups.py) with its own metric and paired difference:
 
 * success-only: false-success recall at the conformal threshold for ``alpha`` = :data:`RANK_ALPHA`,
   AUROC among equals; the paired difference is the bootstrap of that recall on the shared test
@@ -24,9 +24,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..measure import compare, early, metrics
-from .answer_key import TestSplit
-from .groups import (
+from ...measure import compare, early, metrics
+from ..main_track.groups import (
     Comparisons,
     Ranking,
     as_difference,
@@ -35,10 +34,10 @@ from .groups import (
     ordered_records,
     rank_groups,
 )
-from .store import read_json_files
-from .text import difference_text, group_lines, interval_cell, section_opening, settings_text
-from .track_scoring import alpha_key, build_track_result, check_track_frame, check_track_predictions
-from .tracks import (
+from ..main_track.text import difference_text, group_lines, interval_cell, section_opening, settings_text
+from ..store import read_json_files
+from ..truth import TestSplit
+from .protocol import (
     ALPHAS,
     EARLY,
     PREFIXES,
@@ -48,6 +47,7 @@ from .tracks import (
     CalibrationSet,
     parse_protocol,
 )
+from .scoring import alpha_key, build_track_result, check_track_frame, check_track_predictions
 
 logger = logging.getLogger(__name__)
 
@@ -100,7 +100,7 @@ RANKINGS: dict[str, Ranking] = {
 
 
 def load_track_entries(results_dir: str | Path) -> list[dict]:
-    """Every track result (``*.json`` of :data:`.tracks.TRACK_RESULT_FORMAT`) in a folder; others skipped.
+    """Every track result (``*.json`` of :data:`.protocol.TRACK_RESULT_FORMAT`) in a folder; others skipped.
 
     Raises:
         FileNotFoundError: If the folder does not exist.
@@ -170,7 +170,7 @@ def rescore_track_entry(
     """Re-score one track result from its records and check every claim it makes.
 
     Args:
-        entry: A track result as :func:`~.track_scoring.build_track_result` writes it.
+        entry: A track result as :func:`~.scoring.build_track_result` writes it.
         path: Its file, named in messages.
         split: The ground truth of its task.
         calibration: Its task's calibration set (needed for a success-only result).
@@ -270,11 +270,12 @@ def rank_tracks(
 
     Returns:
         ``{(track, task): entries}`` in track then task order, each as
-        :func:`~.groups.rank_groups` annotates it.
+        :func:`~silentfail.eval.leaderboard.main_track.groups.rank_groups` annotates it.
 
     Raises:
-        ValueError: As :func:`~.groups.check_rankable`: a task without ground truth, one table's entries
-            scored on other ground truth or bootstrap settings, or a name repeated within it.
+        ValueError: As :func:`~silentfail.eval.leaderboard.main_track.groups.check_rankable`: a task
+            without ground truth, one table's entries scored on other ground truth or bootstrap
+            settings, or a name repeated within it.
     """
     tables: dict[tuple[str, str], list[dict]] = {}
     for entry in entries:
@@ -316,6 +317,8 @@ def decision_line(decision: dict | None) -> str:
 
 
 TRACK_TITLES = {SUCCESS_ONLY: "Success-only track", EARLY: "Early-detection track"}
+# Each track's ranking metric (:data:`RANKINGS`), as its rank groups' line and the page's status name it.
+METRIC_TEXTS = {SUCCESS_ONLY: f"FS recall at α = {RANK_ALPHA:g}", EARLY: "AUROC area"}
 TRACK_INTRODUCTIONS = {
     SUCCESS_ONLY: (
         "Detectors trained on the training split's true successes alone; anomaly scores thresholded by split "
@@ -423,6 +426,5 @@ def render_tracks(ranked: dict[tuple[str, str], list[dict]], decisions: dict[str
                 lines += ["", line]
             lines += ["", f"{summary}; leader **{leader['submission']}**{picked}.", ""]
             lines += _success_only_table(group) if track == SUCCESS_ONLY else _early_table(group)
-            metric_text = f"FS recall at α = {RANK_ALPHA:g}" if track == SUCCESS_ONLY else "AUROC area"
-            lines += ["", *group_lines(group, metric_text)]
+            lines += ["", *group_lines(group, METRIC_TEXTS[track])]
     return "\n".join(lines).lstrip("\n") + "\n"

@@ -1,6 +1,7 @@
 """How a leaderboard table words its cells, a paired difference, its rank groups and its test set.
 
-Shared by the main track's tables (:mod:`.table`) and the other tracks' (:mod:`.track_table`).
+Shared by the main track's tables (:mod:`.table`), the other tracks'
+(:mod:`silentfail.eval.leaderboard.tracks.table`) and the submission page.
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ def scored_on(test_set: str, public_dataset: str = "") -> str:
 
     Args:
         test_set: ``"private"``, ``"split"`` or ``"labelled"``
-            (:data:`~silentfail.eval.leaderboard.answer_key.TEST_SETS`).
+            (:data:`~silentfail.eval.leaderboard.truth.TEST_SETS`).
         public_dataset: Repo id of the public dataset the episodes are published as, or "" (a labelled
             dataset's is not shown).
 
@@ -65,7 +66,7 @@ def group_lines(group: list[dict], metric_text: str, tied: str = "") -> list[str
     """The lines below a table that list its rank groups and the difference that decided each.
 
     Args:
-        group: One table's entries as :func:`~silentfail.eval.leaderboard.groups.rank_groups` returns them.
+        group: One table's entries as :func:`~.groups.rank_groups` returns them.
         metric_text: The ranking metric as the heading line names it ("balanced accuracy").
         tied: Appended to an entry that is separated from its group's first entry yet in its group (an
             equal value of the metric: rule 3); "" appends nothing.

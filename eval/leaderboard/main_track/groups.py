@@ -28,7 +28,7 @@ the previous group's opener. Each entry's own difference against the leader is s
 A task is **saturated** (:func:`saturated`) when every entry's balanced-accuracy interval reaches
 1.0: its test set cannot show that any entry falls short of a perfect score.
 
-The same rule ranks the other tracks' tables (eval/leaderboard/track_table.py), each by its own
+The same rule ranks the other tracks' tables (eval/leaderboard/tracks/table.py), each by its own
 metric and paired difference: a :class:`Ranking` names them, and :data:`MAIN_RANKING` is the main
 track's.
 """
@@ -42,10 +42,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..measure import compare, metrics
-from .answer_key import TestSplit
+from ...measure import compare, metrics
+from ..truth import TestSplit
 
-# The ranking metric (why balanced accuracy: eval/leaderboard/table.py) and the one that picks the
+# The ranking metric (why balanced accuracy: eval/leaderboard/main_track/table.py) and the one that picks the
 # leader among equal balanced accuracies.
 PRIMARY_METRIC = "balanced_accuracy"
 TIEBREAK_METRIC = "auroc"

@@ -18,27 +18,13 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..measure.metrics import decide
-from .answer_key import (
-    TEST_SETS,
-    TestSplit,
-    answer_keys_from_env,
-    labels_public,
-    split_from_false_successes,
-)
+from ...measure.metrics import THRESHOLD, decide
+from ..private_set.answer_key import answer_keys_from_env
+from ..store import read_json_files
+from ..submission import check_coverage, check_frame, listed
+from ..truth import TEST_SETS, TestSplit, labels_public, split_from_false_successes
 from .groups import PRIMARY_METRIC
-from .store import read_json_files
-from .submission import (
-    METRICS,
-    RESULT_FORMAT,
-    THRESHOLD,
-    _list,
-    check_coverage,
-    check_frame,
-    dataset_record,
-    load_ground_truth,
-    score_predictions,
-)
+from .scoring import METRICS, RESULT_FORMAT, dataset_record, load_ground_truth, score_predictions
 
 logger = logging.getLogger(__name__)
 
@@ -50,12 +36,12 @@ def load_truths(roots=(), answer_keys=(), answer_keys_env: str = "") -> dict[str
         roots: Labelled dataset roots.
         answer_keys: Answer key files.
         answer_keys_env: Name of an environment variable holding answer keys
-            (:func:`~silentfail.eval.leaderboard.answer_key.answer_keys_from_env`), or "".
+            (:func:`~silentfail.eval.leaderboard.private_set.answer_key.answer_keys_from_env`), or "".
 
     Raises:
         FileNotFoundError: If a root or key is missing.
         ValueError: If two sources give the same task, or as :func:`load_ground_truth` and
-            :func:`~silentfail.eval.leaderboard.answer_key.answer_keys_from_env`.
+            :func:`~silentfail.eval.leaderboard.private_set.answer_key.answer_keys_from_env`.
     """
     truths: dict[str, TestSplit] = {}
     splits = [load_ground_truth(root=r) for r in roots]
@@ -114,7 +100,7 @@ def rescore_entry(entry: dict, path: str | Path, split: TestSplit, protocol: dic
     wrong = split.episode_index[claimed_truth != truth]
     if len(wrong):
         raise ValueError(
-            f"{path}: claims ground truth that differs from {split.source} at episode(s) {_list(wrong)}"
+            f"{path}: claims ground truth that differs from {split.source} at episode(s) {listed(wrong)}"
         )
     dataset = entry.get("dataset") or {}
     if dataset.get("fingerprint") != split.fingerprint:
@@ -136,7 +122,9 @@ def rescore_entry(entry: dict, path: str | Path, split: TestSplit, protocol: dic
             raise ValueError(f"{path}: threshold {threshold!r}, but the leaderboard decides at {THRESHOLD}")
         off = frame["episode_index"][labels != decide(score)]
         if len(off):
-            raise ValueError(f"{path}: predicted_label is not score > {THRESHOLD} at episode(s) {_list(off)}")
+            raise ValueError(
+                f"{path}: predicted_label is not score > {THRESHOLD} at episode(s) {listed(off)}"
+            )
     claimed_protocol = entry.get("bootstrap") or {}
     if any(not _same(claimed_protocol.get(k), v) for k, v in protocol.items()):
         raise ValueError(
@@ -237,12 +225,12 @@ def recover_truths(entries: list[dict], known: dict[str, str], source: str | Pat
     Every entry of a task scored on a public set records each test episode's truth
     (``is_false_success``); they must all agree, and the labels are accepted only where they rebuild
     to the known fingerprint
-    (:func:`~silentfail.eval.leaderboard.answer_key.split_from_false_successes`), which a table made
+    (:func:`~silentfail.eval.leaderboard.truth.split_from_false_successes`), which a table made
     from the dataset itself printed. A match is a sha256 preimage: these are the dataset's labels.
     The fingerprint does not say which set they are; the entries' own record does (``dataset``'s
     ``test_set`` and ``public_dataset``, on which they must agree; see :func:`_recorded_set`). Entries
     scored on the private test set record no labels
-    (:func:`~silentfail.eval.leaderboard.answer_key.labels_public`): their task is refused, to be ranked
+    (:func:`~silentfail.eval.leaderboard.truth.labels_public`): their task is refused, to be ranked
     with its answer key.
 
     Args:

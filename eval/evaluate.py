@@ -268,7 +268,7 @@ def across_seeds(per_task: list[dict]) -> list[dict]:
 def _evaluate_dataset(
     name: str, data: TaskData, levels: list[NoiseLevel], classes: list, cfg: EvalConfig, pool
 ):
-    from .report.markdown import composition
+    from .report.composition import composition
 
     y_test = data.y[data.test]
     notes = []

@@ -35,13 +35,9 @@ import pytest
 from silentfail.eval.data.schema import read_parquet
 from silentfail.eval.leaderboard.main_track.scoring import ScoreConfig, score_submission
 from silentfail.eval.leaderboard.private_set.answer_key import load_answer_key
-from silentfail.eval.leaderboard.private_set.release import (
-    MIN_SECRET_SEED,
-    PUBLIC_FEATURES,
-    ReleaseConfig,
-    check_public_test,
-    release,
-)
+from silentfail.eval.leaderboard.private_set.leak_check import PUBLIC_FEATURES, check_public_test
+from silentfail.eval.leaderboard.private_set.release import ReleaseConfig, release
+from silentfail.eval.leaderboard.private_set.source import MIN_SECRET_SEED
 
 from .test_release import _flip_labels
 

@@ -12,7 +12,8 @@ import pytest
 from silentfail.eval.data.schema import read_parquet
 from silentfail.eval.leaderboard.main_track.scoring import ScoreConfig, load_test_split, score_submission
 from silentfail.eval.leaderboard.private_set.answer_key import load_answer_key
-from silentfail.eval.leaderboard.private_set.release import ReleaseConfig, check_public_test, release
+from silentfail.eval.leaderboard.private_set.leak_check import check_public_test
+from silentfail.eval.leaderboard.private_set.release import ReleaseConfig, release
 
 
 @pytest.fixture(scope="module")

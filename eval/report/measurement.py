@@ -10,23 +10,12 @@ import math
 
 from ..detectors import SEEDLESS_UP_TO
 from ..measure.compare import N_MODEL_SEEDS
+from .formatting import fmt, table
 from .results import DatasetResult, Results
 
 METRIC_NAMES = {"fs_recall": "FS recall", "balanced_accuracy": "bal. acc.", "auroc": "AUROC"}
 # The paper's Table III (transfer): window -> (mean true, mean false, Cohen's d).
 PAPER_WINDOWS = {"t000-100": (0.8598, 0.8608, 0.987), "t100-200": (0.2002, 0.1929, 0.993)}
-
-
-def _f(value, digits: int = 3) -> str:
-    return "—" if value is None or not math.isfinite(value) else f"{value:.{digits}f}"
-
-
-def _table(header: list[str], rows: list[list[str]]) -> list[str]:
-    return [
-        "| " + " | ".join(header) + " |",
-        "|" + "---|" * len(header),
-        *("| " + " | ".join(r) + " |" for r in rows),
-    ]
 
 
 def _paired(datasets: list[DatasetResult], levels: list[str]) -> list[str]:
@@ -44,9 +33,9 @@ def _paired(datasets: list[DatasetResult], levels: list[str]) -> list[str]:
                     continue
                 mark = " **\\***" if r.separated else ""
                 b = f" ({r.b})" if comparison.endswith("best single") else ""
-                row.append(f"{_f(r.point)} [{_f(r.ci_low)}, {_f(r.ci_high)}]{mark}{b}")
+                row.append(f"{fmt(r.point)} [{fmt(r.ci_low)}, {fmt(r.ci_high)}]{mark}{b}")
             rows.append(row)
-    return _table(["Dataset", "Difference", "Metric", *levels], rows)
+    return table(["Dataset", "Difference", "Metric", *levels], rows)
 
 
 def _seed_spread(datasets: list[DatasetResult]) -> list[str]:
@@ -62,14 +51,14 @@ def _seed_spread(datasets: list[DatasetResult]) -> list[str]:
                     r.detector,
                     METRIC_NAMES.get(r.metric, r.metric),
                     str(s.n) if r.seed_used else "1 (seed unused)",
-                    f"{_f(s.mean)} ± {_f(s.std)}" if s.n > 1 else _f(s.mean),
-                    f"{_f(s.min)} – {_f(s.max)}",
-                    f"{_f(point)} [{_f(low)}, {_f(high)}]",
-                    _f(width),
+                    f"{fmt(s.mean)} ± {fmt(s.std)}" if s.n > 1 else fmt(s.mean),
+                    f"{fmt(s.min)} – {fmt(s.max)}",
+                    f"{fmt(point)} [{fmt(low)}, {fmt(high)}]",
+                    fmt(width),
                 ]
             )
     header = ["Dataset", "Detector", "Metric", "seeds", "mean ± SD", "range", "test CI (first seed)", "width"]
-    return _table(header, rows)
+    return table(header, rows)
 
 
 def _sizes(datasets: list[DatasetResult]) -> list[str]:
@@ -81,15 +70,15 @@ def _sizes(datasets: list[DatasetResult]) -> list[str]:
                 [
                     d.name,
                     f"{r.a} - {r.b}",
-                    _f(r.difference),
-                    _f(r.per_episode_sd),
+                    fmt(r.difference),
+                    fmt(r.per_episode_sd),
                     str(r.n_test_now),
                     "never (no difference)"
                     if needed is None or not math.isfinite(needed)
                     else f"{needed:.0f}",
                 ]
             )
-    return _table(
+    return table(
         ["Dataset", "FS-recall difference", "value", "per-FS-episode SD", "test now", "test needed"], rows
     )
 
@@ -104,7 +93,7 @@ def _windows(d: DatasetResult) -> list[str]:
         for w in windows:
             r = cells[(definition, w)]
             d_abs = abs(r.d) if r.d is not None and math.isfinite(r.d) else None
-            row.append(f"{_f(r.mean_true, 4)} / {_f(r.mean_false, 4)}, {_f(d_abs, 2)}")
+            row.append(f"{fmt(r.mean_true, 4)} / {fmt(r.mean_false, 4)}, {fmt(d_abs, 2)}")
         rows.append(row)
     if d.task == "transfer" and not d.slip:
         rows.append(
@@ -116,7 +105,7 @@ def _windows(d: DatasetResult) -> list[str]:
                 for w in windows
             ]
         )
-    return _table(["Definition", *windows], rows)
+    return table(["Definition", *windows], rows)
 
 
 def render_measurement(results: Results) -> list[str]:

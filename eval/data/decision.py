@@ -6,8 +6,9 @@ the outcome was settled, so the two can be read together. Per task, one event:
 =================  ===========  ===========================================================================
 task               event        read from
 =================  ===========  ===========================================================================
-``transfer``       hand-over    ``action``: the left gripper's command closing on the cube the right arm
-                                holds (the right one opens after it: a cube the left missed falls)
+``transfer``       pick         ``action``: the right gripper's command closing on the cube (206 of the
+                                208 seed-42 false successes are cubes it closed beside, left behind; the
+                                hand-over, steps 260-310, decides only the 2 dropped ones)
 ``insertion``      grasp        ``action``: the right gripper's command closing on the peg (where the
                                 fingers close on it sets the insertion's error)
 ``insertion_bump`` bump         ``meta/attempts.parquet``: ``bump_step`` of the kept false successes
@@ -37,7 +38,7 @@ class DecisionEvent:
     """The event that decides a task's outcome.
 
     Attributes:
-        name: What it is (``"grasp"``, ``"hand-over"``, ``"bump"``).
+        name: What it is (``"pick"``, ``"grasp"``, ``"bump"``).
         gripper: The joint whose closing command is the event, or "" for an attempts-table event.
         attempts_column: The attempts table's step column of the event, or "".
         description: One line for tables.
@@ -51,7 +52,7 @@ class DecisionEvent:
 
 DECISION_EVENTS: dict[str, DecisionEvent] = {
     "transfer": DecisionEvent(
-        "hand-over", gripper="left_gripper", description="the left gripper closes on the held cube"
+        "pick", gripper="right_gripper", description="the right gripper closes on the cube"
     ),
     "insertion": DecisionEvent(
         "grasp", gripper="right_gripper", description="the right gripper closes on the peg"

@@ -48,8 +48,12 @@ def labels(root: Path) -> pd.Series:
     return (~kept["gt_success"].astype(bool)).astype(int)
 
 
-def compare(varied_eval: Path, fixed_eval: Path, y: pd.Series, task: str) -> list[dict]:
-    """Each detector present in both evals: its metrics on each, and the paired differences."""
+def compare(
+    varied_eval: Path, fixed_eval: Path, y: pd.Series, task: str, names: tuple[str, str] = ("varied", "fixed")
+) -> list[dict]:
+    """Each detector present in both evals: its metrics on each (keys prefixed by ``names``), and the
+    paired differences, first minus second."""
+    first, second = names
     rows = []
     for path in sorted((varied_eval / "predictions").glob(f"{task}_*.csv")):
         detector = path.stem[len(task) + 1 :]
@@ -61,8 +65,8 @@ def compare(varied_eval: Path, fixed_eval: Path, y: pd.Series, task: str) -> lis
         truth = y.loc[a.index].to_numpy()
         row = {"detector": detector, "n_test": int(len(a))}
         for name, metric in METRICS.items():
-            row[f"varied_{name}"] = bootstrap_ci(metric, truth, a.to_numpy(), n_resamples=N_RESAMPLES)
-            row[f"fixed_{name}"] = bootstrap_ci(metric, truth, b.to_numpy(), n_resamples=N_RESAMPLES)
+            row[f"{first}_{name}"] = bootstrap_ci(metric, truth, a.to_numpy(), n_resamples=N_RESAMPLES)
+            row[f"{second}_{name}"] = bootstrap_ci(metric, truth, b.to_numpy(), n_resamples=N_RESAMPLES)
             row[f"difference_{name}"] = paired_bootstrap_ci(
                 metric, truth, a.to_numpy(), b.to_numpy(), n_resamples=N_RESAMPLES
             )
@@ -80,16 +84,17 @@ def _signed(value) -> str:
     return f"{point:+.3f} [{low:+.3f}, {high:+.3f}]"
 
 
-def markdown(rows: list[dict]) -> str:
-    """One row per detector: AUROC and balanced accuracy with each view, and varied minus fixed."""
+def markdown(rows: list[dict], names: tuple[str, str] = ("varied", "fixed")) -> str:
+    """One row per detector: AUROC and balanced accuracy with each of ``names``, and first minus second."""
+    a, b = names
     lines = [
-        "| detector | AUROC, varied | AUROC, fixed | varied − fixed | balanced acc., varied "
-        "| balanced acc., fixed | varied − fixed |",
+        f"| detector | AUROC, {a} | AUROC, {b} | {a} − {b} | balanced acc., {a} "
+        f"| balanced acc., {b} | {a} − {b} |",
         "|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        cells = [_cell(r["varied_auroc"]), _cell(r["fixed_auroc"]), _signed(r["difference_auroc"])]
-        cells += [_cell(r["varied_balanced_accuracy"]), _cell(r["fixed_balanced_accuracy"])]
+        cells = [_cell(r[f"{a}_auroc"]), _cell(r[f"{b}_auroc"]), _signed(r["difference_auroc"])]
+        cells += [_cell(r[f"{a}_balanced_accuracy"]), _cell(r[f"{b}_balanced_accuracy"])]
         cells.append(_signed(r["difference_balanced_accuracy"]))
         lines.append(f"| {r['detector']} | " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"

@@ -33,14 +33,14 @@ def test_bump_window_is_read_from_the_attempts_of_false_successes():
         2,
     )
     assert decision_window("insertion_bump", attempts=attempts, episode_index=[2, 3], y=[0, 0]) is None
-    with pytest.raises(ValueError, match="must include 'left_gripper'"):
+    with pytest.raises(ValueError, match="must include 'right_gripper'"):
         decision_window("transfer", np.zeros((1, 10, 14)), NAMES[:6])
 
 
-def test_transfer_hand_over_from_a_real_build(tiny_dataset):
-    """On a real transfer build the hand-over is the left gripper closing, steps 260-310, read the same
+def test_transfer_pick_from_a_real_build(tiny_dataset):
+    """On a real transfer build the pick is the right gripper closing, steps 130-170, read the same
     way from the loaded episodes and from the files."""
     root = tiny_dataset("transfer", n_episodes=12)
     found = decision_of(load_task(str(root)))
-    assert (found["event"], found["first_step"], found["last_step"]) == ("hand-over", 260, 310)
+    assert (found["event"], found["first_step"], found["last_step"]) == ("pick", 130, 170)
     assert read_decision(root) == found

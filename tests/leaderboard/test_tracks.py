@@ -193,7 +193,7 @@ def test_leaderboard_rescores_track_results_and_refuses_an_edited_one(tmp_path, 
     config = LeaderboardConfig(results=str(results), out=str(out), roots=(str(root),), n_resamples=200)
     text = write_leaderboard(config).read_text()
     assert "## Success-only track: transfer" in text and "## Early-detection track: transfer" in text
-    assert "Where the failure is decided: the **hand-over**, steps 260-310" in text
+    assert "Where the failure is decided: the **pick**, steps 130-170" in text
     assert "| 1 | early-a | leader |" in text
     edited = json.loads((results / "early-a.json").read_text())
     edited["aggregated"]["per_prefix"][3]["auroc"]["point"] = 0.9

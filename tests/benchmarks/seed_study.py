@@ -31,6 +31,7 @@ import numpy as np
 
 from silentfail.builder.build import build
 from silentfail.builder.config import BuildConfig
+from silentfail.contract import WORK_DIR
 from silentfail.eval.config import EvalConfig
 from silentfail.eval.data.schema import read_parquet
 from silentfail.eval.evaluate import evaluate
@@ -72,11 +73,14 @@ def build_all(args, reuse: dict[tuple[str, int], str], out: Path) -> list[dict]:
                 image_size=args.image_size,
                 workers=args.workers,
             )
+            # A build interrupted earlier resumes; its time then covers only the run that finished it.
+            resumed = (Path(root) / WORK_DIR).exists()
             start = time.perf_counter()
             summary = build(cfg)
             if summary.get("status") != "complete":
                 # Only the run that built (or finished) the dataset has its timings: keep them.
                 summary["study_wall_s"] = time.perf_counter() - start
+                summary["study_resumed"] = resumed
                 summary_path.parent.mkdir(parents=True, exist_ok=True)
                 summary_path.write_text(json.dumps(summary, indent=1))
             recorded = json.loads(summary_path.read_text()) if summary_path.exists() else {}
@@ -86,6 +90,7 @@ def build_all(args, reuse: dict[tuple[str, int], str], out: Path) -> list[dict]:
                     "seed": seed,
                     "root": root,
                     "build_wall_s": recorded.get("study_wall_s"),
+                    "build_resumed": bool(recorded.get("study_resumed")),
                     "build_cpu_s": sum(recorded.get("stage_cpu_s", {}).values()) or None,
                     "false_success_rate": _fs_rate(Path(root)),
                 }
@@ -150,6 +155,7 @@ def conclusions(results: dict, records: list[dict], n_resamples: int) -> list[di
             row["holds"] = all(v[0] >= NEAR_ONE for v in row["balanced_accuracy"].values())
             row["claim"] = f"every paper detector's balanced accuracy >= {NEAR_ONE}"
         row["build_wall_s"] = record["build_wall_s"]
+        row["build_resumed"] = record["build_resumed"]
         row["false_success_rate"] = record["false_success_rate"]
         rows.append(row)
     return rows
@@ -175,6 +181,7 @@ def markdown(rows: list[dict], results: dict, n_resamples: int) -> str:
     for r in rows:
         diffs = "; ".join(f"{k} {v[0]:+.3f} [{v[1]:+.3f}, {v[2]:+.3f}]" for k, v in r["differences"].items())
         wall = f"{r['build_wall_s'] / 60:.0f}" if r["build_wall_s"] else "not timed here"
+        wall += " (its last run; resumed)" if r["build_resumed"] else ""
         cells = [_cell(r["balanced_accuracy"][d]) if d in r["balanced_accuracy"] else "—" for d in detectors]
         lines.append(
             "| "

@@ -40,7 +40,7 @@ def test_seed_study_builds_each_seed_and_checks_each_claim(tmp_path):
     for r in rows:
         assert isinstance(r["holds"], bool)
         assert set(r["balanced_accuracy"]) == set(seed_study.PAPER_DETECTORS)
-        assert r["build_wall_s"] > 0
+        assert r["build_wall_s"] > 0 and r["build_resumed"] is False
         assert 0 <= r["false_success_rate"] <= 1
     insertion = [r for r in rows if r["task"] == "insertion"]
     assert all(set(r["differences"]) == {"vision-proprio", "force-proprio"} for r in insertion)

@@ -195,6 +195,8 @@ def test_leaderboard_rescores_track_results_and_refuses_an_edited_one(tmp_path, 
     assert "## Success-only track: transfer" in text and "## Early-detection track: transfer" in text
     assert "Where the failure is decided: the **pick**, steps 130-170" in text
     assert "| 1 | early-a | leader |" in text
+    assert "**Headroom:** the leader is" in text and "short of a perfect AUROC area" in text
+    assert "short of a perfect FS recall at α = 0.1" in text
     edited = json.loads((results / "early-a.json").read_text())
     edited["aggregated"]["per_prefix"][3]["auroc"]["point"] = 0.9
     (results / "early-a.json").write_text(json.dumps(edited))

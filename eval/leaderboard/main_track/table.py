@@ -108,15 +108,15 @@ INTRODUCTION = (
 )
 
 
-def headroom_text(leader: dict) -> str:
-    """One line: how far the leader's balanced accuracy is from 1.0, in widths of its own interval."""
-    room = headroom(leader)
+def headroom_text(leader: dict, metric: str = PRIMARY_METRIC, label: str = "balanced accuracy") -> str:
+    """One line: how far the leader's ``metric`` (named ``label``) is from 1.0, in widths of its interval."""
+    room = headroom(leader, metric)
     if room is None:
-        return "**Headroom:** the leader's balanced accuracy has no interval here."
+        return f"**Headroom:** the leader's {label} has no interval here."
     widths = "" if room["widths"] is None else f", {room['widths']:.2f} of its width"
     reach = "its interval reaches 1.000" if room["reaches_one"] else "its interval excludes 1.000"
     return (
-        f"**Headroom:** the leader is {room['short']:.3f} short of a perfect balanced accuracy, against an "
+        f"**Headroom:** the leader is {room['short']:.3f} short of a perfect {label}, against an "
         f"interval {room['width']:.3f} wide{widths}; {reach}."
     )
 

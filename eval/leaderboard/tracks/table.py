@@ -34,6 +34,7 @@ from ..main_track.groups import (
     ordered_records,
     rank_groups,
 )
+from ..main_track.table import headroom_text
 from ..main_track.text import difference_text, group_lines, interval_cell, section_opening, settings_text
 from ..store import read_json_files
 from ..truth import TestSplit
@@ -427,4 +428,5 @@ def render_tracks(ranked: dict[tuple[str, str], list[dict]], decisions: dict[str
             lines += ["", f"{summary}; leader **{leader['submission']}**{picked}.", ""]
             lines += _success_only_table(group) if track == SUCCESS_ONLY else _early_table(group)
             lines += ["", *group_lines(group, METRIC_TEXTS[track])]
+            lines += ["", headroom_text(leader, RANKINGS[track].metric, METRIC_TEXTS[track])]
     return "\n".join(lines).lstrip("\n") + "\n"

@@ -120,7 +120,7 @@ def test_run_writes_tables_that_the_leaderboard_rebuilds(data, root, tmp_path):
         assert text.count(title) == 1
     assert "baseline-autoencoder-sequence" in text and "baseline-tcn-proprio" in text
     (dataset,) = json.loads((out / "tracks.json").read_text())["datasets"]
-    assert (dataset["decision"]["first_step"], dataset["decision"]["last_step"]) == (260, 310)
+    assert (dataset["decision"]["first_step"], dataset["decision"]["last_step"]) == (130, 170)
     listed = (out / "calibration" / "transfer.csv").read_text().split()[1:]
     assert [int(e) for e in listed] == load_calibration(root).episode_index.tolist()
     config = LeaderboardConfig(

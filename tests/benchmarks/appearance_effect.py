@@ -100,6 +100,14 @@ def markdown(rows: list[dict], names: tuple[str, str] = ("varied", "fixed")) -> 
     return "\n".join(lines) + "\n"
 
 
+def write_table(out: Path, text: str, rows: list[dict]) -> None:
+    """Write the markdown table to ``out`` and its rows to the ``.json`` beside it; print the table."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text)
+    out.with_suffix(".json").write_text(json.dumps(rows, indent=2) + "\n")
+    print(text)
+
+
 def main() -> None:
     """Check the two builds share their frames, compare their detectors, write the table."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -122,10 +130,7 @@ def main() -> None:
         f"and labels; {rows[0]['n_test'] if rows else 0} test episodes; 95 % intervals, paired bootstrap "
         f"({N_RESAMPLES} resamples).\n\n" + markdown(rows)
     )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
-    args.out.with_suffix(".json").write_text(json.dumps(rows, indent=2) + "\n")
-    print(text)
+    write_table(args.out, text, rows)
 
 
 if __name__ == "__main__":

@@ -20,7 +20,8 @@ import argparse
 import json
 from pathlib import Path
 
-from tests.benchmarks.appearance_effect import compare, labels, markdown
+from silentfail.eval.measure.metrics import N_RESAMPLES
+from tests.benchmarks.appearance_effect import compare, labels, markdown, write_table
 
 NAMES = ("simplified", "full")
 
@@ -45,12 +46,9 @@ def main() -> None:
     text = (
         f"`{task}`: the render model's video (`{args.simplified_eval}`) against the full meshes' "
         f"(`{args.full_eval}`), the same {rows[0]['n_test']} test episodes and labels; 95 % intervals, "
-        "paired bootstrap (2000 resamples).\n\n" + markdown(rows, names=NAMES)
+        f"paired bootstrap ({N_RESAMPLES} resamples).\n\n" + markdown(rows, names=NAMES)
     )
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
-    args.out.with_suffix(".json").write_text(json.dumps(rows, indent=2) + "\n")
-    print(text)
+    write_table(args.out, text, rows)
 
 
 if __name__ == "__main__":

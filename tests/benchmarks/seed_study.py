@@ -33,10 +33,10 @@ from silentfail.builder.build import build
 from silentfail.builder.config import BuildConfig
 from silentfail.contract import WORK_DIR
 from silentfail.eval.config import EvalConfig
-from silentfail.eval.data.schema import read_parquet
 from silentfail.eval.evaluate import evaluate
 from silentfail.eval.measure.compare import paired_bootstrap_ci
 from silentfail.eval.measure.metrics import N_RESAMPLES, balanced_accuracy
+from tests.benchmarks.appearance_effect import labels
 
 # Balanced accuracy from which a transfer detector counts as "near 1", the paper's transfer claim.
 NEAR_ONE = 0.95
@@ -98,15 +98,8 @@ def build_all(args, reuse: dict[tuple[str, int], str], out: Path) -> list[dict]:
     return records
 
 
-def _labels(root: Path):
-    """Kept episodes' labels by episode index, 1 for a false success (from the attempts table)."""
-    attempts = read_parquet(root / "meta" / "attempts.parquet")
-    kept = attempts[attempts["kept"]].set_index("episode_index")
-    return (~kept["gt_success"].astype(bool)).astype(int)
-
-
 def _fs_rate(root: Path) -> float:
-    return float(_labels(root).mean())
+    return float(labels(root).mean())
 
 
 def _scores(entry: dict):
@@ -128,7 +121,7 @@ def conclusions(results: dict, records: list[dict], n_resamples: int) -> list[di
             for e in results["per_task"]
             if e["dataset"] == d["name"] and e["noise"] == "clean" and e["detector"] in PAPER_DETECTORS
         }
-        y_all = _labels(Path(d["root"]))
+        y_all = labels(Path(d["root"]))
         row = {
             "task": record["task"],
             "seed": record["seed"],

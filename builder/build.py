@@ -158,6 +158,14 @@ def simulate(cfg: SimulateConfig, progress: bool = True) -> dict:
     Returns:
         The :func:`silentfail.builder.attempts.summarize` dict.
     """
+    return summarize(simulate_rows(cfg, progress), cfg.task)
+
+
+def simulate_rows(cfg: SimulateConfig, progress: bool = True) -> list[dict]:
+    """Physics only: every attempt's row (its labels and what they are judged from), by attempt index.
+
+    A build with the same task, seed and physics keeps the first ``n_episodes`` flagged rows.
+    """
     spec = AttemptSpec(cfg.task, cfg.seed, cfg.perturbation, cfg.plan_from, cfg.flag_mode)
     blocks = [
         list(range(i, min(i + BLOCK_SIZE, cfg.n_attempts))) for i in range(0, cfg.n_attempts, BLOCK_SIZE)
@@ -168,7 +176,7 @@ def simulate(cfg: SimulateConfig, progress: bool = True) -> dict:
         for block_rows in backend.map(_physics_rows, [(spec, b) for b in blocks]):
             rows.extend(block_rows)
             bar.update(len(block_rows))
-    return summarize(rows, cfg.task)
+    return sorted(rows, key=lambda r: r["attempt_index"])
 
 
 def _physics_rows(spec: AttemptSpec, indices: list[int]) -> list[dict]:

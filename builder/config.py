@@ -5,7 +5,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from .sim.labels import FLAG_MODES
@@ -123,7 +123,7 @@ class SimulateConfig:
         task: Task name.
         n_attempts: Number of attempts to simulate.
         seed: Base seed; attempt i uses SeedSequence([seed, i]).
-        perturbation: How attempts are perturbed.
+        perturbation: How attempts are perturbed (None: the task's default, as for a build).
         plan_from: ``"nominal"`` or ``"true"``: which object pose the controller plans from.
         flag_mode: Strictness of the robot's check, ``"loose"`` or ``"strict"``; empty: the task's.
         workers: Worker processes (0: one per CPU).
@@ -132,7 +132,7 @@ class SimulateConfig:
     task: str
     n_attempts: int = 100
     seed: int = 42
-    perturbation: PerturbationConfig = field(default_factory=PerturbationConfig)
+    perturbation: PerturbationConfig | None = None
     plan_from: str = ""
     flag_mode: str = ""
     workers: int = 0
@@ -140,6 +140,9 @@ class SimulateConfig:
     def __post_init__(self):
         """Validate and fill defaults."""
         _check_task(self.task)
+        # The task's default, as a build's: a physics-only run of a build's seed has its attempts.
+        if self.perturbation is None:
+            object.__setattr__(self, "perturbation", PerturbationConfig.default(self.task))
         _check_bump(self.perturbation, self.task)
         if not isinstance(self.n_attempts, int) or self.n_attempts < 1:
             raise ValueError(f"n_attempts must be an integer >= 1, got {self.n_attempts!r}")

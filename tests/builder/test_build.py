@@ -11,8 +11,8 @@ import pandas as pd
 import pytest
 
 from silentfail.builder.attempts import AttemptSpec, run_attempt
-from silentfail.builder.build import build, check_encoder
-from silentfail.builder.config import BuildConfig, PerturbationConfig
+from silentfail.builder.build import build, check_encoder, simulate_rows
+from silentfail.builder.config import BuildConfig, PerturbationConfig, SimulateConfig
 from silentfail.builder.sim.labels import FAILURE_MODES, gt_criteria
 from silentfail.contract import ATTEMPTS_FILE, BUILD_RECORD_FILE, EPISODE_FRAMES, JOINT_NAMES
 from silentfail.eval.data.schema import read_parquet
@@ -105,6 +105,20 @@ def test_attempts_table_accounts_for_every_attempt(tiny_dataset, task):
         "final_left_tool_x_m",
     ):
         assert column in attempts.columns
+
+
+@pytest.mark.parametrize("task", TASKS)
+def test_physics_only_rows_are_the_builds_attempts(tiny_dataset, task):
+    """simulate_rows over a build's attempts gives its attempts table's labels, attempt for attempt:
+    labels are a function of the seed, so a study can re-derive them without the dataset."""
+    root = tiny_dataset(task)
+    attempts = read_parquet(root / ATTEMPTS_FILE)
+    rows = simulate_rows(
+        SimulateConfig(task=task, n_attempts=len(attempts), seed=0, workers=1), progress=False
+    )
+    assert [r["attempt_index"] for r in rows] == list(attempts["attempt_index"])
+    for column in ("robot_flag", "gt_success", "failure_mode"):
+        assert [r[column] for r in rows] == list(attempts[column]), column
 
 
 def _derive(table: pd.DataFrame, criteria: list[dict]) -> pd.Series:

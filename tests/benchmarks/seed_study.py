@@ -249,7 +249,8 @@ def spread(records: list[dict], confidence: float = 0.95) -> list[dict]:
                 if m["n"] > 1
                 else math.nan
             )
-            m["mean_ci"] = [m["mean"] - half, m["mean"] + half]
+            # Every metric here lies in [0, 1], and so does its mean: the interval is clipped to it.
+            m["mean_ci"] = [max(m["mean"] - half, 0.0), min(m["mean"] + half, 1.0)]
             rows.append({"task": s["task"], "detector": s["detector"], "metric": key, **m})
     return rows
 
@@ -260,7 +261,7 @@ def _cell(v) -> str:
 
 def _minutes(build: dict) -> str:
     if not build.get("wall_s"):
-        return "not timed here"
+        return "not timed here (see its source)"
     return f"{build['wall_s'] / 60:.0f}" + (" (its last run; resumed)" if build["resumed"] else "")
 
 
@@ -285,15 +286,23 @@ def markdown(
         lines.append(
             "| " + " | ".join([*row, "yes" if v["holds"] else "**no**", _minutes(r["build"])]) + " |"
         )
+    labels = {"balanced_accuracy": "balanced accuracy", "auroc": "AUROC", "fs_recall": "FS recall"}
     spread_lines = [
-        "| Task | Detector | Metric | seeds | mean [95% t interval] | SD | range |",
-        "|---|---|---|---|---|---|---|",
+        "| Task | Detector | seeds | " + " | ".join(labels[k] for k in METRICS) + " |",
+        "|" + "---|" * (3 + len(METRICS)),
     ]
+    by_row = {}
     for s in spreads:
+        by_row.setdefault((s["task"], s["detector"], s["n"]), {})[s["metric"]] = s
+    for (task, detector, n), cells in by_row.items():
         spread_lines.append(
-            f"| {s['task']} | {s['detector']} | {s['metric']} | {s['n']} | {s['mean']:.3f} "
-            f"[{s['mean_ci'][0]:.3f}, {s['mean_ci'][1]:.3f}] | {s['std']:.3f} | "
-            f"{s['min']:.3f} to {s['max']:.3f} |"
+            f"| {task} | {detector} | {n} | "
+            + " | ".join(
+                f"{c['mean']:.3f} [{c['mean_ci'][0]:.3f}, {c['mean_ci'][1]:.3f}] "
+                f"(SD {c['std']:.3f}; {c['min']:.3f} to {c['max']:.3f})"
+                for c in (cells[k] for k in METRICS)
+            )
+            + " |"
         )
     sources = sorted({f"- {r['task']} seed {r['seed']}: {r['source']}" for r in records})
     return "\n".join(
@@ -309,7 +318,8 @@ def markdown(
             "",
             "## Spread across seeds",
             "",
-            "Point estimates of each seed; the interval is a t interval of the mean over seeds.",
+            "Each cell: the mean over seeds of the seeds' point estimates, a 95% t interval of that "
+            "mean (clipped to [0, 1]), their SD and range.",
             "",
             *spread_lines,
             "",

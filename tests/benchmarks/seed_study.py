@@ -305,12 +305,13 @@ def markdown(
             + " |"
         )
     sources = sorted({f"- {r['task']} seed {r['seed']}: {r['source']}" for r in records})
+    n_test = "/".join(str(n) for n in sorted({len(r["test"]["episode_index"]) for r in records})) or "no"
     return "\n".join(
         [
             "# Dataset-seed study",
             "",
-            "Balanced accuracy on each seed's 150 test episodes, with 95% bootstrap intervals; the paired "
-            f"differences are on the same test episodes ({n_resamples} resamples). Produced by "
+            f"Balanced accuracy on each seed's {n_test} test episodes, with 95% bootstrap intervals; the "
+            f"paired differences are on the same test episodes ({n_resamples} resamples). Produced by "
             "`tests/benchmarks/seed_study.py` from the per-seed records in `seeds/` (each seed's Table II "
             "rows are in `seeds/<task>_seed<seed>/report.md`).",
             "",

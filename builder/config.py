@@ -140,10 +140,7 @@ class SimulateConfig:
     def __post_init__(self):
         """Validate and fill defaults."""
         _check_task(self.task)
-        # The task's default, as a build's: a physics-only run of a build's seed has its attempts.
-        if self.perturbation is None:
-            object.__setattr__(self, "perturbation", PerturbationConfig.default(self.task))
-        _check_bump(self.perturbation, self.task)
+        _fill_perturbation(self)
         if not isinstance(self.n_attempts, int) or self.n_attempts < 1:
             raise ValueError(f"n_attempts must be an integer >= 1, got {self.n_attempts!r}")
         _check_seed(self.seed)
@@ -205,9 +202,7 @@ class BuildConfig:
         if not isinstance(self.n_episodes, int) or self.n_episodes < 1:
             raise ValueError(f"n_episodes must be an integer >= 1, got {self.n_episodes!r}")
         _check_seed(self.seed)
-        if self.perturbation is None:
-            object.__setattr__(self, "perturbation", PerturbationConfig.default(self.task))
-        _check_bump(self.perturbation, self.task)
+        _fill_perturbation(self)
         _check_plan_from(self, self.task)
         _check_flag_mode(self, self.task)
         object.__setattr__(self, "image_size", _parse_image_size(self.image_size))
@@ -287,9 +282,16 @@ def _check_task(task: str) -> None:
         raise ValueError(f"task must be one of {sorted(TASKS)}, got {task!r}")
 
 
-def _check_bump(perturbation: PerturbationConfig, task: str) -> None:
-    if perturbation.bump and get_task(task).bump_window is None:
-        raise ValueError(f"perturbation.bump needs a task with a bump window, got task {task!r}")
+def _fill_perturbation(cfg) -> None:
+    """Give a frozen config without perturbations its task's default, then check its bump.
+
+    Builds and physics-only runs share the default, so a physics-only run of a build's seed has the
+    build's attempts.
+    """
+    if cfg.perturbation is None:
+        object.__setattr__(cfg, "perturbation", PerturbationConfig.default(cfg.task))
+    if cfg.perturbation.bump and get_task(cfg.task).bump_window is None:
+        raise ValueError(f"perturbation.bump needs a task with a bump window, got task {cfg.task!r}")
 
 
 def _check_seed(seed) -> None:

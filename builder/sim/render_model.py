@@ -63,6 +63,15 @@ SIMPLIFY_AGG = 4.5
 # No mesh is simplified below this many triangles, and smaller ones are kept whole (the tabletop has
 # 12): they cost next to nothing to draw, and a few collapses already change their shape.
 MIN_MESH_FACES = 200
+# Small parts: a mesh's connected components whose largest extent is under HULL_BELOW_MM (mm) can be
+# drawn as the convex hull of their vertices snapped to a HULL_GRID_MM grid. The gripper's ten bolts
+# (4.8 mm across, 15 mm long, a pixel or two in the top view) are 988 threaded faces each, and the
+# quadric collapse cannot take their threads down (it stops at two thirds of the gripper's faces, see
+# SIMPLIFY_AGG); their hull on a 0.5 mm grid is about 60 faces, and every vertex of the part lies within
+# 0.1 mm of it. 0 (the default) draws every part's own surface, as the published datasets were drawn;
+# tests/benchmarks/bench_render.py --hulls measures the others.
+HULL_BELOW_MM = 0.0
+HULL_GRID_MM = 0.5
 # The structural similarity (:func:`ssim`) every frame of the render model keeps against the full
 # meshes' frame of the same qpos; tests/builder/test_render_model.py checks it. The measured worst
 # frame at the defaults is 0.9966, and the next step of simplification (agg 5) falls to 0.985.
@@ -117,7 +126,13 @@ def asset_digest(task: str, assets: Path | None = None) -> str:
     return digest.hexdigest()
 
 
-def cache_key(task: str, ratio: float, agg: float = SIMPLIFY_AGG, assets: Path | None = None) -> str:
+def cache_key(
+    task: str,
+    ratio: float,
+    agg: float = SIMPLIFY_AGG,
+    assets: Path | None = None,
+    hull_below_mm: float = HULL_BELOW_MM,
+) -> str:
     """The cache key of a task's simplified meshes: assets, simplification settings, library versions.
 
     Args:
@@ -125,6 +140,7 @@ def cache_key(task: str, ratio: float, agg: float = SIMPLIFY_AGG, assets: Path |
         ratio: Fraction of each mesh's triangles kept.
         agg: fast-simplification's aggressiveness (see ``SIMPLIFY_AGG``).
         assets: gym-aloha's assets folder (default: the installed one).
+        hull_below_mm: Parts under this extent are drawn as hulls (see ``HULL_BELOW_MM``).
 
     Returns:
         A 24-character hex key.
@@ -140,6 +156,8 @@ def cache_key(task: str, ratio: float, agg: float = SIMPLIFY_AGG, assets: Path |
         # MuJoCo compiles the meshes that are simplified (it merges repeated STL vertices).
         "mujoco": mujoco.__version__,
     }
+    if hull_below_mm > 0:  # only then: the keys of meshes made without hulls stay what they were
+        parts["hull"] = {"below_mm": float(hull_below_mm), "grid_mm": HULL_GRID_MM}
     return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:24]
 
 
@@ -155,6 +173,63 @@ def _geom_frame_vertices(model: mujoco.MjModel, mesh: int) -> np.ndarray:
     rotation = np.empty(9)
     mujoco.mju_quat2Mat(rotation, model.mesh_quat[mesh])
     return vertices @ rotation.reshape(3, 3).T + model.mesh_pos[mesh]
+
+
+def hull_small_parts(
+    vertices: np.ndarray, faces: np.ndarray, below_mm: float, grid_mm: float = HULL_GRID_MM
+) -> tuple[np.ndarray, np.ndarray]:
+    """Replace each small part of a mesh by the convex hull of its vertices snapped to a grid.
+
+    A part is a connected component of the faces' vertex graph. Those whose largest extent is under
+    ``below_mm`` become the outward-facing triangles of the convex hull of their vertices rounded to
+    ``grid_mm``; a part too flat to have a hull at that grid keeps its faces, as do the larger ones.
+
+    Args:
+        vertices: (V, 3) vertex positions (m).
+        faces: (F, 3) vertex indices of each triangle.
+        below_mm: The extent (mm) under which a part is replaced; 0 replaces none.
+        grid_mm: The grid the vertices are snapped to (mm); it bounds how far a hull vertex moves.
+
+    Returns:
+        ``(vertices, faces)``: (V', 3) float64 and (F', 3) int32 arrays, without unused vertices.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import ConvexHull, QhullError
+
+    vertices = np.asarray(vertices, dtype=np.float64)
+    faces = np.asarray(faces, dtype=np.int64)
+    if below_mm <= 0 or len(faces) == 0:
+        return vertices, faces.astype(np.int32)
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(len(vertices),) * 2)
+    part = connected_components(graph, directed=False)[1][faces[:, 0]]
+    keep = np.ones(len(faces), bool)
+    points, triangles, offset = [vertices], [], len(vertices)
+    for k in np.unique(part):
+        used = np.unique(faces[part == k])
+        if np.ptp(vertices[used], axis=0).max() * 1e3 >= below_mm:
+            continue
+        snapped = np.unique(np.round(vertices[used] * 1e3 / grid_mm), axis=0) * (grid_mm * 1e-3)
+        try:
+            hull = ConvexHull(snapped)
+        except QhullError:  # flat or too small at this grid: keep its own faces
+            continue
+        tri = hull.simplices.copy()
+        corner = snapped[tri]
+        normal = np.cross(corner[:, 1] - corner[:, 0], corner[:, 2] - corner[:, 0])
+        inward = np.einsum("ij,ij->i", normal, hull.equations[:, :3]) < 0
+        tri[inward] = tri[inward][:, ::-1]  # qhull does not orient its facets; MuJoCo culls by winding
+        keep[part == k] = False
+        points.append(snapped)
+        triangles.append(tri + offset)
+        offset += len(snapped)
+    all_points = np.concatenate(points)
+    all_faces = np.concatenate([faces[keep], *triangles])
+    used = np.unique(all_faces)
+    index = np.full(len(all_points), -1, np.int64)
+    index[used] = np.arange(len(used))
+    return all_points[used], index[all_faces].astype(np.int32)
 
 
 def simplify_mesh(
@@ -238,6 +313,7 @@ def render_meshes(
     agg: float = SIMPLIFY_AGG,
     assets: Path | None = None,
     cache: Path | None = None,
+    hull_below_mm: float = HULL_BELOW_MM,
 ) -> RenderMeshes:
     """A task's simplified meshes, from the cache or simplified now and cached.
 
@@ -247,19 +323,24 @@ def render_meshes(
         agg: fast-simplification's aggressiveness (see ``SIMPLIFY_AGG``).
         assets: gym-aloha's assets folder (default: the installed one).
         cache: The cache folder (default: :func:`cache_dir`).
+        hull_below_mm: Parts under this extent (mm) are drawn as hulls (:func:`hull_small_parts`)
+            before the collapse; 0 keeps them.
 
     Returns:
         The meshes and where they came from.
 
     Raises:
-        ValueError: If ``ratio`` is not in (0, 1] or ``agg`` is not positive.
+        ValueError: If ``ratio`` is not in (0, 1], ``agg`` is not positive or ``hull_below_mm`` negative.
     """
     if not 0.0 < ratio <= 1.0:
         raise ValueError(f"ratio must be in (0, 1], got {ratio!r}")
     if not agg > 0.0:
         raise ValueError(f"agg must be > 0, got {agg!r}")
+    if not hull_below_mm >= 0.0:
+        raise ValueError(f"hull_below_mm must be >= 0, got {hull_below_mm!r}")
     assets = Path(assets or assets_dir())
-    path = Path(cache or cache_dir()) / f"{task}-{cache_key(task, ratio, agg, assets)}.npz"
+    key = cache_key(task, ratio, agg, assets, hull_below_mm)
+    path = Path(cache or cache_dir()) / f"{task}-{key}.npz"
     meshes = _read_cache(path)
     if meshes is not None:
         return RenderMeshes(path, meshes, from_cache=True)
@@ -268,7 +349,8 @@ def render_meshes(
     for mesh in range(full.nmesh):
         start, count = full.mesh_faceadr[mesh], full.mesh_facenum[mesh]
         faces = full.mesh_face[start : start + count]
-        meshes[full.mesh(mesh).name] = simplify_mesh(_geom_frame_vertices(full, mesh), faces, ratio, agg)
+        vertices, faces = hull_small_parts(_geom_frame_vertices(full, mesh), faces, hull_below_mm)
+        meshes[full.mesh(mesh).name] = simplify_mesh(vertices, faces, ratio, agg)
     _write_cache(path, meshes)
     return RenderMeshes(path, meshes, from_cache=False)
 
@@ -279,6 +361,7 @@ def load_render_model(
     agg: float = SIMPLIFY_AGG,
     assets: Path | None = None,
     cache: Path | None = None,
+    hull_below_mm: float = HULL_BELOW_MM,
 ) -> mujoco.MjModel:
     """Compile the render-only joint scene of ``task`` with simplified meshes.
 
@@ -293,15 +376,16 @@ def load_render_model(
         agg: fast-simplification's aggressiveness (see ``SIMPLIFY_AGG``).
         assets: gym-aloha's assets folder (default: the installed one).
         cache: The cache folder (default: :func:`cache_dir`).
+        hull_below_mm: Parts under this extent (mm) are drawn as hulls (see ``HULL_BELOW_MM``).
 
     Returns:
         The compiled render model; its ``nq`` and ``qpos`` layout are the joint scene's.
 
     Raises:
-        ValueError: If ``ratio`` or ``agg`` is out of range, or the cached meshes are not the scene's.
+        ValueError: If a setting is out of range, or the cached meshes are not the scene's.
     """
     assets = Path(assets or assets_dir())
-    meshes = render_meshes(task, ratio, agg, assets, cache).meshes
+    meshes = render_meshes(task, ratio, agg, assets, cache, hull_below_mm).meshes
     spec = mujoco.MjSpec.from_file(str(_scene_path(task, assets)))
     if sorted(mesh.name for mesh in spec.meshes) != sorted(meshes):
         raise ValueError(f"the cached meshes {sorted(meshes)} are not the scene's meshes")

@@ -4,6 +4,7 @@ Usage::
 
     python tests/benchmarks/bench_render.py                     # ratios 1, 0.5, 0.25, 0.1, 0.05 at 480x640
     python tests/benchmarks/bench_render.py --aggs 4.5,7 --out docs/img
+    python tests/benchmarks/bench_render.py --ratios 1,0.25 --hulls 0,20   # small parts drawn as hulls
     python tests/benchmarks/bench_render.py --overhead          # also: where a build's draw CPU goes
 
 What it measures, all in this process and this run:
@@ -11,7 +12,8 @@ What it measures, all in this process and this run:
 * **frames**: ``--frames`` recorded ``qpos`` rows per task, evenly spaced over the first ``--episodes``
   attempts of each task, simulated as a build simulates them (``Simulator.run``).
 * **draw time** per frame at ``--size``, of the full joint scene and of the render model
-  (:func:`silentfail.builder.sim.render_model.load_render_model`) at each ``--ratios`` x ``--aggs``.
+  (:func:`silentfail.builder.sim.render_model.load_render_model`) at each ``--ratios`` x ``--aggs`` x
+  ``--hulls`` (the extent in mm under which a mesh's parts are drawn as their convex hull; 0: none).
   Every model has its own renderer; the models take turns in blocks of all the frames of a task, in
   an order rotated every repeat, so that the machine's drift falls on all of them alike. Wall and
   process CPU milliseconds (the CPU includes Mesa's rasterizer threads), medians over ``--repeats``,
@@ -80,45 +82,55 @@ def mean_abs_diff(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.abs(a.astype(np.int16) - b.astype(np.int16)).mean())
 
 
-NO_MESHES = (0.0, None)  # the setting that hides every mesh geom: the floor of what meshes can save
+NO_MESHES = (0.0, None, 0.0)  # the setting that hides every mesh geom: the floor of what meshes can save
 
 
-def _label(ratio: float | None, agg: float | None) -> str:
-    if (ratio, agg) == NO_MESHES:
+def _label(ratio: float | None, agg: float | None, hull: float = 0.0) -> str:
+    if (ratio, agg, hull) == NO_MESHES:
         return "no meshes"
-    return "full" if ratio is None else f"{ratio:g} (agg {agg:g})"
+    if ratio is None:
+        return "full"
+    return f"{ratio:g} (agg {agg:g})" + (f", hulls < {hull:g} mm" if hull > 0 else "")
 
 
-def _load(task: str, ratio: float | None, agg: float | None, cache: Path):
+def _load(task: str, ratio: float | None, agg: float | None, hull: float, cache: Path):
     """The model of one setting: the joint scene, its render model, or the joint scene without meshes."""
     import mujoco
 
     from silentfail.builder.sim.render_model import load_render_model
     from silentfail.builder.sim.scenes import load_scene
 
-    if ratio is None or (ratio, agg) == NO_MESHES:
+    if ratio is None or (ratio, agg, hull) == NO_MESHES:
         model = load_scene(task, "joint")
         if ratio is not None:
             # Group 5 is not among the groups MuJoCo draws by default (0-2).
             model.geom_group[model.geom_type == mujoco.mjtGeom.mjGEOM_MESH] = 5
         return model
-    return load_render_model(task, ratio, agg, cache=cache)
+    return load_render_model(task, ratio, agg, cache=cache, hull_below_mm=hull)
 
 
 def measure(args) -> dict:
     """The draw-time and quality table over both tasks; see the module docstring."""
     from silentfail.builder.sim.render import top_camera
-    from silentfail.builder.sim.render_model import SIMPLIFY_AGG, SIMPLIFY_RATIO, ssim
+    from silentfail.builder.sim.render_model import HULL_BELOW_MM, SIMPLIFY_AGG, SIMPLIFY_RATIO, ssim
     from silentfail.eval.detectors.features import vision_features
 
     height, width = args.size
-    settings = [(None, None)] + [(r, a) for a in args.aggs for r in args.ratios] + [NO_MESHES]
-    simplified = settings[1:-1]
-    default = (
-        (SIMPLIFY_RATIO, SIMPLIFY_AGG) if (SIMPLIFY_RATIO, SIMPLIFY_AGG) in simplified else simplified[0]
+    settings = (
+        [(None, None, 0.0)]
+        + [(r, a, h) for h in args.hulls for a in args.aggs for r in args.ratios]
+        + [NO_MESHES]
     )
+    simplified = settings[1:-1]
+    chosen = (SIMPLIFY_RATIO, SIMPLIFY_AGG, HULL_BELOW_MM)
+    default = chosen if chosen in simplified else simplified[0]
     rows = {
-        _label(*s): {"ratio": s[0], "agg": s[1], "ssim": [], "mad": [], "red": [], "wall": [], "cpu": []}
+        _label(*s): {
+            "ratio": s[0],
+            "agg": s[1],
+            "hull_below_mm": s[2],
+            **{k: [] for k in ("ssim", "mad", "red", "wall", "cpu")},
+        }
         for s in settings
     }
     worst = {}
@@ -127,12 +139,12 @@ def measure(args) -> dict:
         print(f"simulating {args.episodes} {task} attempt(s) ...", file=sys.stderr, flush=True)
         qpos = sample_qpos(task, args.episodes, args.frames)
         models = {}
-        for ratio, agg in settings:
-            row = rows[_label(ratio, agg)]
+        for setting in settings:
+            label = _label(*setting)
             t = time.perf_counter()
-            models[_label(ratio, agg)] = _load(task, ratio, agg, Path(cache.name))
-            row.setdefault("load_s", {})[task] = time.perf_counter() - t
-            row.setdefault("triangles", {})[task] = mesh_triangles(models[_label(ratio, agg)])
+            models[label] = _load(task, *setting, Path(cache.name))
+            rows[label].setdefault("load_s", {})[task] = time.perf_counter() - t
+            rows[label].setdefault("triangles", {})[task] = mesh_triangles(models[label])
         with ExitStack() as stack:
             draws = {label: stack.enter_context(top_camera(m, height, width)) for label, m in models.items()}
             reference = [draws["full"](q) for q in qpos]
@@ -172,6 +184,7 @@ def measure(args) -> dict:
                 "setting": label,
                 "ratio": row["ratio"],
                 "agg": row["agg"],
+                "hull_below_mm": row["hull_below_mm"],
                 "triangles": row["triangles"],
                 "load_s": row["load_s"],
                 "wall_ms": float(np.median(row["wall"])) / n * 1e3,
@@ -216,7 +229,7 @@ def print_table(result: dict) -> None:
         f"frames, median of {result['repeats']} repeats\n"
     )
     print(
-        "| ratio | mesh triangles | ms/frame wall | ms/frame CPU | CPU vs full | SSIM mean (min) | MAD "
+        "| setting | mesh triangles | ms/frame wall | ms/frame CPU | CPU vs full | SSIM mean (min) | MAD "
         "| red centroid / area, px |"
     )
     print("|---|---|---|---|---|---|---|---|")
@@ -406,6 +419,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--ratios", type=_floats, default=[1.0, 0.5, 0.25, 0.1, 0.05])
     parser.add_argument("--aggs", type=_floats, default=None, help="default: the module's SIMPLIFY_AGG")
+    parser.add_argument(
+        "--hulls", type=_floats, default=None, help="hull parts under this size (mm); default: HULL_BELOW_MM"
+    )
     parser.add_argument("--tasks", type=lambda s: s.split(","), default=["transfer", "insertion"])
     parser.add_argument("--episodes", type=int, default=1, help="attempts simulated per task")
     parser.add_argument("--frames", type=int, default=25, help="frames sampled per task")
@@ -420,6 +436,10 @@ def main(argv=None) -> int:
         from silentfail.builder.sim.render_model import SIMPLIFY_AGG
 
         args.aggs = [SIMPLIFY_AGG]
+    if args.hulls is None:
+        from silentfail.builder.sim.render_model import HULL_BELOW_MM
+
+        args.hulls = [HULL_BELOW_MM]
     result = {"quality": measure(args)}
     print_table(result["quality"])
     if args.overhead:

@@ -9,11 +9,13 @@ import pytest
 from silentfail.builder.sim import render_model
 from silentfail.builder.sim.render import top_camera
 from silentfail.builder.sim.render_model import (
+    HULL_GRID_MM,
     MIN_SSIM,
     SIMPLIFY_AGG,
     SIMPLIFY_RATIO,
     asset_digest,
     cache_key,
+    hull_small_parts,
     load_render_model,
     render_meshes,
     render_meshes_info,
@@ -89,6 +91,89 @@ def test_render_model_frames_differ_from_full_meshes_but_keep_the_ssim_bound(tas
         assert frame.shape == (*SIZE, 3) and frame.dtype == np.uint8
         assert not np.array_equal(reference, frame)
         assert ssim(reference, frame) >= MIN_SSIM
+
+
+def _box(center, half):
+    """A closed, outward-wound box: 8 vertices, 12 triangles (m)."""
+    corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    faces = [[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1]]
+    faces += [[2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]]
+    return np.asarray(center) + corners * half, np.array(faces)
+
+
+def _sphere(center, radius, n=20):
+    """A closed UV sphere of 2 * n * (n - 1) outward-wound triangles (m)."""
+    theta, phi = np.linspace(0, np.pi, n + 1)[1:-1], np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = np.stack(np.meshgrid(theta, phi, indexing="ij"), -1).reshape(-1, 2)
+    points = np.c_[
+        np.sin(ring[:, 0]) * np.cos(ring[:, 1]), np.sin(ring[:, 0]) * np.sin(ring[:, 1]), np.cos(ring[:, 0])
+    ]
+    points = np.vstack([[0, 0, 1], points, [0, 0, -1]]) * radius + center
+    faces, last = [], len(points) - 1
+    at = lambda i, j: 1 + i * n + j % n  # noqa: E731
+    for j in range(n):
+        faces += [[0, at(0, j), at(0, j + 1)], [last, at(n - 2, j + 1), at(n - 2, j)]]
+        for i in range(n - 2):
+            faces += [[at(i, j), at(i + 1, j), at(i + 1, j + 1)], [at(i, j), at(i + 1, j + 1), at(i, j + 1)]]
+    return points, np.array(faces)
+
+
+def _signed_volume(vertices, faces):
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    return np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6
+
+
+def test_small_parts_become_outward_hulls_and_large_ones_are_kept():
+    """A 4 mm sphere of 760 faces becomes its hull on the grid (fewer faces, outward, within the grid's
+    reach of it); a 100 mm box and a flat 3 mm square are kept face for face."""
+    box_v, box_f = _box([0.0, 0.0, 0.0], 0.05)
+    ball_v, ball_f = _sphere(np.array([0.2, 0.0, 0.0]), 0.002)
+    flat_v = np.array([[0.3, 0, 0], [0.303, 0, 0], [0.303, 0.003, 0], [0.3, 0.003, 0]])
+    flat_f = np.array([[0, 1, 2], [0, 2, 3]])
+    vertices = np.vstack([box_v, ball_v, flat_v])
+    faces = np.vstack([box_f, ball_f + len(box_v), flat_f + len(box_v) + len(ball_v)])
+    out_v, out_f = hull_small_parts(vertices, faces, below_mm=20)
+    assert out_f.dtype == np.int32 and out_v.shape[1] == 3
+    assert set(np.unique(out_f)) == set(range(len(out_v)))  # no unused vertex left
+    faces_at = {tuple(np.round(out_v[f], 9).ravel()) for f in out_f}
+    for part_v, part_f in ((box_v, box_f), (flat_v, flat_f)):
+        assert all(tuple(np.round(part_v[f], 9).ravel()) in faces_at for f in part_f)
+    hull_f = np.array([f for f in out_f if out_v[f][:, 0].min() > 0.15 and out_v[f][:, 0].max() < 0.25])
+    assert 0 < len(hull_f) < len(ball_f) / 4
+    # Outward: the hull encloses a positive volume near the sphere's (the grid moves points <= 0.43 mm).
+    assert _signed_volume(ball_v, ball_f) > 0
+    assert _signed_volume(out_v, hull_f) == pytest.approx(_signed_volume(ball_v, ball_f), rel=0.5)
+    reach = HULL_GRID_MM * 1e-3 * np.sqrt(3) / 2
+    ball_hull = out_v[np.unique(hull_f)]
+    distance = np.linalg.norm(ball_hull[:, None] - ball_v[None], axis=-1).min(axis=1)
+    assert distance.max() <= reach + 1e-12
+    # Nothing is replaced at 0, or when every part is larger than the bound.
+    for below in (0.0, 1.0):
+        same_v, same_f = hull_small_parts(vertices, faces, below_mm=below)
+        np.testing.assert_array_equal(same_f, faces)
+        np.testing.assert_array_equal(same_v, vertices)
+
+
+def test_hulled_render_model_keeps_the_layout_and_the_ssim_bound(cache):
+    """With the gripper's bolts as hulls the model has the joint scene's qpos layout, fewer triangles
+    than the default render model, its own cache key (the default's key is unchanged), and frames
+    within MIN_SSIM of the full meshes'."""
+    full = load_scene("transfer", "joint")
+    default = load_render_model("transfer", cache=cache)
+    hulled = load_render_model("transfer", cache=cache, hull_below_mm=20)
+    assert hulled.nq == full.nq and hulled.nmesh == full.nmesh
+    assert hulled.nmeshface < 0.75 * default.nmeshface
+    assert cache_key("transfer", SIMPLIFY_RATIO, SIMPLIFY_AGG, hull_below_mm=0.0) == cache_key(
+        "transfer", SIMPLIFY_RATIO, SIMPLIFY_AGG
+    )
+    assert cache_key("transfer", SIMPLIFY_RATIO, SIMPLIFY_AGG, hull_below_mm=20) != cache_key(
+        "transfer", SIMPLIFY_RATIO, SIMPLIFY_AGG
+    )
+    with top_camera(full, *SIZE) as draw_full, top_camera(hulled, *SIZE) as draw_hulled:
+        for q in _poses(full):
+            assert ssim(draw_full(q), draw_hulled(q)) >= MIN_SSIM
+    with pytest.raises(ValueError, match="hull_below_mm must be >= 0, got -1"):
+        render_meshes("transfer", cache=cache, hull_below_mm=-1)
 
 
 def test_a_qpos_of_another_layout_is_refused(cache):

@@ -8,7 +8,9 @@ collapse (``fast-simplification``, a wrapper of Fast-Quadric-Mesh-Simplification
 frame draws 28.7k mesh triangles, for about 0.6 of the full meshes' draw CPU at 480x640, and keeps an
 SSIM of 0.996 or more against the full meshes' frame, with the red object's centroid and area (the
 vision detectors' features) unchanged (see the constants below and
-``tests/benchmarks/bench_render.py``).
+``tests/benchmarks/bench_render.py``). Small parts, such as the grippers' threaded bolts that the collapse
+cannot take down, can be drawn as convex hulls instead (:func:`hull_small_parts`, ``HULL_BELOW_MM``;
+off by default).
 
 The render model has the joint scene's kinematic tree, bodies, joints, geoms and ``qpos`` layout,
 so a recorded ``qpos`` row draws unchanged (see :func:`silentfail.builder.sim.render.top_camera`).
@@ -64,7 +66,7 @@ SIMPLIFY_AGG = 4.5
 # 12): they cost next to nothing to draw, and a few collapses already change their shape.
 MIN_MESH_FACES = 200
 # Small parts: a mesh's connected components whose largest extent is under HULL_BELOW_MM (mm) can be
-# drawn as the convex hull of their vertices snapped to a HULL_GRID_MM grid. The gripper's ten bolts
+# drawn as the convex hull of their vertices snapped to a HULL_GRID_MM grid. The gripper's eight bolts
 # (4.8 mm across, 15 mm long, a pixel or two in the top view) are 988 threaded faces each, and the
 # quadric collapse cannot take their threads down (it stops at two thirds of the gripper's faces, see
 # SIMPLIFY_AGG); their hull on a 0.5 mm grid is about 60 faces, and every vertex of the part lies within

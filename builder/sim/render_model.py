@@ -67,7 +67,7 @@ SIMPLIFY_AGG = 4.5
 MIN_MESH_FACES = 200
 # Small parts: a mesh's connected components whose largest extent is under HULL_BELOW_MM (mm) can be
 # drawn as the convex hull of their vertices snapped to a HULL_GRID_MM grid. The gripper's eight bolts
-# (4.8 mm across, 15 mm long, a pixel or two in the top view) are 988 threaded faces each, and the
+# (4.8 mm across, 15 mm long, a pixel or two in the top view) are 800 to 990 threaded faces each, and the
 # quadric collapse cannot take their threads down (it stops at two thirds of the gripper's faces, see
 # SIMPLIFY_AGG); their hull on a 0.5 mm grid is about 60 faces, and every vertex of the part lies within
 # 0.1 mm of it. 0 (the default) draws every part's own surface, as the published datasets were drawn;

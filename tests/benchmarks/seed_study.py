@@ -49,6 +49,7 @@ from silentfail.builder.config import BuildConfig, SimulateConfig
 from silentfail.contract import WORK_DIR
 from silentfail.eval.config import EvalConfig
 from silentfail.eval.evaluate import across_seeds, evaluate
+from silentfail.eval.leaderboard.main_track.groups import headroom
 from silentfail.eval.measure.compare import paired_bootstrap_ci
 from silentfail.eval.measure.metrics import N_RESAMPLES, balanced_accuracy
 from tests.benchmarks.appearance_effect import labels
@@ -61,6 +62,8 @@ PAPER_DETECTORS = ("proprio", "vision", "force", "fused")
 INSERTION_WINNERS = ("vision", "force")
 # The metrics a record keeps per detector (point and interval) and the table's spread reports.
 METRICS = ("balanced_accuracy", "auroc", "fs_recall")
+# The metric the claims and the headroom are read on.
+KEY = "balanced_accuracy"
 
 
 def parse_pairs(items: list[str], option: str) -> dict[tuple[str, int], str]:
@@ -255,6 +258,46 @@ def spread(records: list[dict], confidence: float = 0.95) -> list[dict]:
     return rows
 
 
+def headroom_rows(records: list[dict], spreads: list[dict]) -> list[dict]:
+    """How far each task's best detector is from a perfect balanced accuracy, against its interval.
+
+    One row per task across seeds (the best mean of the seeds' points, with its t interval) and one per
+    record (the seed's best point, with its bootstrap interval), by the leaderboard's rule
+    (:func:`silentfail.eval.leaderboard.main_track.groups.headroom`).
+    """
+
+    def room(task, scope, detector, point, low, high):
+        value = {"point": float(point), "ci_low": float(low), "ci_high": float(high)}
+        rule = headroom({"aggregated": {KEY: value}}, KEY)
+        return {
+            "task": task,
+            "scope": scope,
+            "detector": detector,
+            **rule,
+            "reaches_one": bool(rule["reaches_one"]),
+        }
+
+    rows = []
+    for task in dict.fromkeys(r["task"] for r in records):
+        across = [s for s in spreads if s["task"] == task and s["metric"] == KEY]
+        if across:
+            best = max(across, key=lambda s: s["mean"])
+            rows.append(room(task, "across seeds", best["detector"], best["mean"], *best["mean_ci"]))
+        for r in (r for r in records if r["task"] == task):
+            detector = max(PAPER_DETECTORS, key=lambda d: r["metrics"][d][KEY][0])
+            rows.append(room(task, f"seed {r['seed']}", detector, *r["metrics"][detector][KEY]))
+    return rows
+
+
+def _headroom_line(row: dict) -> str:
+    widths = "" if row["widths"] is None else f" ({row['widths']:.2f} of its width)"
+    reach = "reaches 1.000" if row["reaches_one"] else "excludes 1.000"
+    return (
+        f"- {row['task']}, {row['scope']}: {row['detector']} {row['point']:.3f}, {row['short']:.3f} short of "
+        f"1.000 against an interval {row['width']:.3f} wide{widths}; the interval {reach}"
+    )
+
+
 def _cell(v) -> str:
     return f"{v[0]:.3f} [{v[1]:.3f}, {v[2]:.3f}]"
 
@@ -266,9 +309,14 @@ def _minutes(build: dict) -> str:
 
 
 def markdown(
-    records: list[dict], verdicts: list[dict], spreads: list[dict], missing: list, n_resamples: int
+    records: list[dict],
+    verdicts: list[dict],
+    spreads: list[dict],
+    rooms: list[dict],
+    missing: list,
+    n_resamples: int,
 ) -> str:
-    """The per-seed table, the spread across seeds, and the seeds still missing."""
+    """The per-seed table, the spread across seeds, the headroom, and the seeds still missing."""
     header = [
         "Task",
         "Seed",
@@ -324,6 +372,13 @@ def markdown(
             "",
             *spread_lines,
             "",
+            "## Headroom",
+            "",
+            "How far each task's best detector is from a perfect balanced accuracy, against the width of "
+            "its interval: across seeds the t interval above, per seed the bootstrap interval.",
+            "",
+            *[_headroom_line(row) for row in rooms],
+            "",
             "## Seeds not yet in the study",
             "",
             *([f"- {t} seed {s}" for t, s in missing] or ["- none"]),
@@ -348,9 +403,10 @@ def tabulate(out: Path, tasks: list[str], seeds: list[int], n_resamples: int) ->
                 missing.append((task, seed))
     verdicts = [verdict(r, n_resamples) for r in records]
     spreads = spread(records)
-    text = markdown(records, verdicts, spreads, missing, n_resamples)
+    rooms = headroom_rows(records, spreads)
+    text = markdown(records, verdicts, spreads, rooms, missing, n_resamples)
     (out / "seed_study.md").write_text(text)
-    table = {"verdicts": verdicts, "spread": spreads, "missing": missing}
+    table = {"verdicts": verdicts, "spread": spreads, "headroom": rooms, "missing": missing}
     (out / "seed_study.json").write_text(json.dumps(table, indent=1))
     return {"text": text, "records": records, **table}
 

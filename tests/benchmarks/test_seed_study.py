@@ -70,6 +70,18 @@ def test_seed_study_records_each_seed_and_tabulates_from_the_records(tmp_path):
     assert all(s["n"] == 2 and s["mean_ci"][0] <= s["mean"] <= s["mean_ci"][1] for s in table["spread"])
     text = (out / "seed_study.md").read_text()
     assert text.count("\n| transfer | 3 |") == 1 and "## Spread across seeds" in text
+    # Headroom: per task one row across seeds and one per seed, each the best detector's shortfall.
+    rooms = table["headroom"]
+    assert [(h["task"], h["scope"]) for h in rooms] == [
+        (t, scope) for t in ("transfer", "insertion") for scope in ("across seeds", "seed 3", "seed 4")
+    ]
+    for h in rooms:
+        if h["scope"] != "across seeds":
+            record = next(r for r in records if (r["task"], f"seed {r['seed']}") == (h["task"], h["scope"]))
+            best = max(m["balanced_accuracy"][0] for m in record["metrics"].values())
+            assert h["point"] == pytest.approx(best)
+        assert h["short"] == pytest.approx(1 - h["point"]) and h["width"] >= 0
+    assert text.count("short of 1.000 against an interval") == len(rooms)
 
     data = sorted((tmp_path / "datasets").glob("*/data/**/*.parquet"))
     before = {p: p.stat().st_mtime_ns for p in data}

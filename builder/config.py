@@ -14,7 +14,7 @@ from .sim.tasks import TASKS, get_task
 
 PRESETS = ("default", "paper")
 # What a build can draw its frames with (silentfail.builder.sim.render_model.MESHES).
-RENDER_MESHES = ("simplified", "full")
+RENDER_MESHES = ("simplified", "full", "hulls")
 # The Hub's repo id form, which lerobot records in the dataset's metadata.
 _REPO_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[A-Za-z0-9][\w.-]*$")
 # Slip perturbation (beyond the paper): speed range of the pulse on the held object during the final
@@ -171,8 +171,9 @@ class BuildConfig:
         pin_workers: Hold each local worker to its own share of the CPUs
             (``silentfail.builder.backends.core_groups``).
         render_meshes: What the frames are drawn with: ``"simplified"`` (a render-only copy of the joint
-            scene with simplified meshes, :mod:`silentfail.builder.sim.render_model`) or ``"full"``
-            (gym-aloha's meshes, as physics uses them). Only the video differs.
+            scene with simplified meshes, :mod:`silentfail.builder.sim.render_model`), ``"hulls"`` (the
+            same with the meshes' small parts drawn as convex hulls) or ``"full"`` (gym-aloha's meshes,
+            as physics uses them). Only the video differs.
         vary_appearance: Draw each episode's camera mount, lights and table colour from its attempt's
             seed (:mod:`silentfail.builder.sim.appearance`); None: the task's default. Only the video
             differs.

@@ -10,7 +10,7 @@ SSIM of 0.996 or more against the full meshes' frame, with the red object's cent
 vision detectors' features) unchanged (see the constants below and
 ``tests/benchmarks/bench_render.py``). Small parts, such as the grippers' threaded bolts that the collapse
 cannot take down, can be drawn as convex hulls instead (:func:`hull_small_parts`, ``HULL_BELOW_MM``;
-off by default).
+the ``"hulls"`` meshes, not the default).
 
 The render model has the joint scene's kinematic tree, bodies, joints, geoms and ``qpos`` layout,
 so a recorded ``qpos`` row draws unchanged (see :func:`silentfail.builder.sim.render.top_camera`).
@@ -70,9 +70,12 @@ MIN_MESH_FACES = 200
 # (4.8 mm across, 15 mm long, a pixel or two in the top view) are 800 to 990 threaded faces each, and the
 # quadric collapse cannot take their threads down (it stops at two thirds of the gripper's faces, see
 # SIMPLIFY_AGG); their hull on a 0.5 mm grid is about 60 faces, and every vertex of the part lies within
-# 0.1 mm of it. 0 (the default) draws every part's own surface, as the published datasets were drawn;
-# tests/benchmarks/bench_render.py --hulls measures the others.
-HULL_BELOW_MM = 0.0
+# 0.1 mm of it. A build draws them so only when asked (meshes "hulls", `silentfail build
+# --small-part-hulls`): the published datasets were drawn without. Measured with
+# tests/benchmarks/bench_render.py --hulls 0,10,20,30 (50 frames of both tasks, 480x640): 10 mm catches no
+# bolt, 20 mm all of them (19.2k triangles a frame, 0.59 of the full meshes' draw CPU against the render
+# model's 0.68, SSIM and the red object's features as the render model's), 30 mm adds nothing more.
+HULL_BELOW_MM = 20.0
 HULL_GRID_MM = 0.5
 # The structural similarity (:func:`ssim`) every frame of the render model keeps against the full
 # meshes' frame of the same qpos; tests/builder/test_render_model.py checks it. The measured worst
@@ -133,7 +136,7 @@ def cache_key(
     ratio: float,
     agg: float = SIMPLIFY_AGG,
     assets: Path | None = None,
-    hull_below_mm: float = HULL_BELOW_MM,
+    hull_below_mm: float = 0.0,
 ) -> str:
     """The cache key of a task's simplified meshes: assets, simplification settings, library versions.
 
@@ -315,7 +318,7 @@ def render_meshes(
     agg: float = SIMPLIFY_AGG,
     assets: Path | None = None,
     cache: Path | None = None,
-    hull_below_mm: float = HULL_BELOW_MM,
+    hull_below_mm: float = 0.0,
 ) -> RenderMeshes:
     """A task's simplified meshes, from the cache or simplified now and cached.
 
@@ -363,7 +366,7 @@ def load_render_model(
     agg: float = SIMPLIFY_AGG,
     assets: Path | None = None,
     cache: Path | None = None,
-    hull_below_mm: float = HULL_BELOW_MM,
+    hull_below_mm: float = 0.0,
 ) -> mujoco.MjModel:
     """Compile the render-only joint scene of ``task`` with simplified meshes.
 
@@ -405,8 +408,9 @@ def load_render_model(
     return model
 
 
-# What a build may draw its frames from: the render model, or the joint scene's own full meshes.
-MESHES = ("simplified", "full")
+# What a build may draw its frames from: the render model, the render model with its small parts as
+# hulls, or the joint scene's own full meshes.
+MESHES = ("simplified", "full", "hulls")
 
 
 def _check_meshes(meshes: str) -> None:
@@ -420,7 +424,8 @@ def render_scene(task: str, meshes: str = "simplified") -> mujoco.MjModel:
     Args:
         task: ``"transfer"`` or ``"insertion"``.
         meshes: ``"simplified"``: :func:`load_render_model` with this module's settings (its meshes
-            simplified once per machine and cached); ``"full"``: the joint scene itself
+            simplified once per machine and cached); ``"hulls"``: the same with the parts under
+            ``HULL_BELOW_MM`` drawn as hulls; ``"full"``: the joint scene itself
             (:func:`silentfail.builder.sim.scenes.load_scene`).
 
     Returns:
@@ -430,7 +435,13 @@ def render_scene(task: str, meshes: str = "simplified") -> mujoco.MjModel:
         ValueError: If ``meshes`` is not one of ``MESHES``.
     """
     _check_meshes(meshes)
-    return load_render_model(task) if meshes == "simplified" else load_scene(task, "joint")
+    if meshes == "full":
+        return load_scene(task, "joint")
+    return load_render_model(task, hull_below_mm=_hull_bound(meshes))
+
+
+def _hull_bound(meshes: str) -> float:
+    return HULL_BELOW_MM if meshes == "hulls" else 0.0
 
 
 def render_meshes_info(task: str, meshes: str = "simplified") -> dict:
@@ -441,8 +452,9 @@ def render_meshes_info(task: str, meshes: str = "simplified") -> dict:
         meshes: One of ``MESHES``.
 
     Returns:
-        ``{"meshes": "full"}``, or for ``"simplified"`` also the ``ratio``, the ``agg``, the
-        ``fast_simplification`` version and the cache ``key`` (which hashes the assets too).
+        ``{"meshes": "full"}``, or for the others also the ``ratio``, the ``agg``, the
+        ``fast_simplification`` version and the cache ``key`` (which hashes the assets too), and for
+        ``"hulls"`` the ``hull_below_mm`` and ``hull_grid_mm``.
 
     Raises:
         ValueError: If ``meshes`` is not one of ``MESHES``.
@@ -450,12 +462,14 @@ def render_meshes_info(task: str, meshes: str = "simplified") -> dict:
     _check_meshes(meshes)
     if meshes == "full":
         return {"meshes": "full"}
+    hulls = {"hull_below_mm": HULL_BELOW_MM, "hull_grid_mm": HULL_GRID_MM} if meshes == "hulls" else {}
     return {
-        "meshes": "simplified",
+        "meshes": meshes,
         "ratio": SIMPLIFY_RATIO,
         "agg": SIMPLIFY_AGG,
+        **hulls,
         "fast_simplification": importlib.metadata.version("fast-simplification"),
-        "key": cache_key(task, SIMPLIFY_RATIO, SIMPLIFY_AGG),
+        "key": cache_key(task, SIMPLIFY_RATIO, SIMPLIFY_AGG, hull_below_mm=_hull_bound(meshes)),
     }
 
 

@@ -94,6 +94,14 @@ OPTIONS: dict[str, tuple[tuple[str, ...], dict]] = {
             "help": "draw frames with gym-aloha's full meshes instead of simplified ones",
         },
     ),
+    "small_part_hulls": (
+        ("--small-part-hulls",),
+        {
+            "action": "store_true",
+            "help": "draw the simplified meshes' small parts (the grippers' bolts) as convex hulls: about "
+            "13%% less drawing for the same picture (not how the published datasets were drawn)",
+        },
+    ),
     "appearance": (
         ("--appearance",),
         {
@@ -117,7 +125,8 @@ PHYSICS_OPTIONS = (
     "yaw_deg", "friction",
 )  # fmt: skip
 BUILD_OPTIONS = (
-    "root", "image_size", "vcodec", "full_meshes", "appearance", "backend", "ray_address", "no_pin_workers",
+    "root", "image_size", "vcodec", "full_meshes", "small_part_hulls", "appearance", "backend", "ray_address",
+    "no_pin_workers",
 )  # fmt: skip
 
 
@@ -181,6 +190,13 @@ def run_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def render_meshes_choice(args: argparse.Namespace) -> str:
+    """The build's ``render_meshes`` from ``--full-meshes`` and ``--small-part-hulls``."""
+    if args.full_meshes and args.small_part_hulls:
+        raise ValueError("--full-meshes and --small-part-hulls exclude each other (hulls simplify meshes)")
+    return "full" if args.full_meshes else "hulls" if args.small_part_hulls else "simplified"
+
+
 def run_build(args: argparse.Namespace) -> int:
     """Build the dataset and print the build's summary as one JSON line."""
     from silentfail.builder.build import build
@@ -194,7 +210,7 @@ def run_build(args: argparse.Namespace) -> int:
         backend=args.backend,
         ray_address=args.ray_address,
         pin_workers=not args.no_pin_workers,
-        render_meshes="full" if args.full_meshes else "simplified",
+        render_meshes=render_meshes_choice(args),
         vary_appearance=None if args.appearance is None else args.appearance == "varied",
         **physics_fields(args),
     )

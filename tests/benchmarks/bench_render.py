@@ -112,7 +112,7 @@ def _load(task: str, ratio: float | None, agg: float | None, hull: float, cache:
 def measure(args) -> dict:
     """The draw-time and quality table over both tasks; see the module docstring."""
     from silentfail.builder.sim.render import top_camera
-    from silentfail.builder.sim.render_model import HULL_BELOW_MM, SIMPLIFY_AGG, SIMPLIFY_RATIO, ssim
+    from silentfail.builder.sim.render_model import SIMPLIFY_AGG, SIMPLIFY_RATIO, ssim
     from silentfail.eval.detectors.features import vision_features
 
     height, width = args.size
@@ -122,7 +122,7 @@ def measure(args) -> dict:
         + [NO_MESHES]
     )
     simplified = settings[1:-1]
-    chosen = (SIMPLIFY_RATIO, SIMPLIFY_AGG, HULL_BELOW_MM)
+    chosen = (SIMPLIFY_RATIO, SIMPLIFY_AGG, 0.0)  # the default meshes, "simplified"
     default = chosen if chosen in simplified else simplified[0]
     rows = {
         _label(*s): {
@@ -420,7 +420,7 @@ def main(argv=None) -> int:
     parser.add_argument("--ratios", type=_floats, default=[1.0, 0.5, 0.25, 0.1, 0.05])
     parser.add_argument("--aggs", type=_floats, default=None, help="default: the module's SIMPLIFY_AGG")
     parser.add_argument(
-        "--hulls", type=_floats, default=None, help="hull parts under this size (mm); default: HULL_BELOW_MM"
+        "--hulls", type=_floats, default=[0.0], help="hull parts under this size (mm); 0: none"
     )
     parser.add_argument("--tasks", type=lambda s: s.split(","), default=["transfer", "insertion"])
     parser.add_argument("--episodes", type=int, default=1, help="attempts simulated per task")
@@ -436,10 +436,6 @@ def main(argv=None) -> int:
         from silentfail.builder.sim.render_model import SIMPLIFY_AGG
 
         args.aggs = [SIMPLIFY_AGG]
-    if args.hulls is None:
-        from silentfail.builder.sim.render_model import HULL_BELOW_MM
-
-        args.hulls = [HULL_BELOW_MM]
     result = {"quality": measure(args)}
     print_table(result["quality"])
     if args.overhead:

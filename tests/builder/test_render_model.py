@@ -191,6 +191,12 @@ def test_render_scene_picks_the_meshes_and_the_record_names_them(monkeypatch, ca
     assert render_scene("transfer", "full").nmeshface == full.nmeshface
     assert render_scene("transfer").nmeshface < full.nmeshface  # "simplified" is the default
     assert render_meshes_info("transfer", "full") == {"meshes": "full"}
+    assert render_scene("transfer", "hulls").nmeshface < render_scene("transfer").nmeshface
+    hulls = render_meshes_info("transfer", "hulls")
+    assert hulls["meshes"] == "hulls" and hulls["hull_below_mm"] == render_model.HULL_BELOW_MM > 0
+    assert hulls["key"] == cache_key(
+        "transfer", SIMPLIFY_RATIO, SIMPLIFY_AGG, hull_below_mm=render_model.HULL_BELOW_MM
+    )
     info = render_meshes_info("transfer")
     assert info["meshes"] == "simplified" and (info["ratio"], info["agg"]) == (SIMPLIFY_RATIO, SIMPLIFY_AGG)
     assert info["key"] == cache_key("transfer", SIMPLIFY_RATIO, SIMPLIFY_AGG)

@@ -10,11 +10,10 @@ from pathlib import Path
 
 from .sim.labels import FLAG_MODES
 from .sim.perturb import BumpDistribution
+from .sim.render_model import MESHES as RENDER_MESHES
 from .sim.tasks import TASKS, get_task
 
 PRESETS = ("default", "paper")
-# What a build can draw its frames with (silentfail.builder.sim.render_model.MESHES).
-RENDER_MESHES = ("simplified", "full", "hulls")
 # The Hub's repo id form, which lerobot records in the dataset's metadata.
 _REPO_ID = re.compile(r"^[A-Za-z0-9][\w.-]*/[A-Za-z0-9][\w.-]*$")
 # Slip perturbation (beyond the paper): speed range of the pulse on the held object during the final

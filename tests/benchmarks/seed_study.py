@@ -268,13 +268,11 @@ def headroom_rows(records: list[dict], spreads: list[dict]) -> list[dict]:
 
     def room(task, scope, detector, point, low, high):
         value = {"point": float(point), "ci_low": float(low), "ci_high": float(high)}
-        rule = headroom({"aggregated": {KEY: value}}, KEY)
         return {
             "task": task,
             "scope": scope,
             "detector": detector,
-            **rule,
-            "reaches_one": bool(rule["reaches_one"]),
+            **headroom({"aggregated": {KEY: value}}, KEY),
         }
 
     rows = []

@@ -50,6 +50,7 @@ from silentfail.contract import WORK_DIR
 from silentfail.eval.config import EvalConfig
 from silentfail.eval.evaluate import across_seeds, evaluate
 from silentfail.eval.leaderboard.main_track.groups import headroom
+from silentfail.eval.leaderboard.main_track.table import headroom_text
 from silentfail.eval.measure.compare import paired_bootstrap_ci
 from silentfail.eval.measure.metrics import N_RESAMPLES, balanced_accuracy
 from tests.benchmarks.appearance_effect import labels
@@ -267,13 +268,9 @@ def headroom_rows(records: list[dict], spreads: list[dict]) -> list[dict]:
     """
 
     def room(task, scope, detector, point, low, high):
+        # The row is also the metric's value as the leaderboard keeps it (point, ci_low, ci_high).
         value = {"point": float(point), "ci_low": float(low), "ci_high": float(high)}
-        return {
-            "task": task,
-            "scope": scope,
-            "detector": detector,
-            **headroom({"aggregated": {KEY: value}}, KEY),
-        }
+        return {"task": task, "scope": scope, "detector": detector, **value, **_headroom(value)}
 
     rows = []
     for task in dict.fromkeys(r["task"] for r in records):
@@ -287,13 +284,14 @@ def headroom_rows(records: list[dict], spreads: list[dict]) -> list[dict]:
     return rows
 
 
+def _headroom(value: dict) -> dict:
+    return headroom({"aggregated": {KEY: value}}, KEY)
+
+
 def _headroom_line(row: dict) -> str:
-    widths = "" if row["widths"] is None else f" ({row['widths']:.2f} of its width)"
-    reach = "reaches 1.000" if row["reaches_one"] else "excludes 1.000"
-    return (
-        f"- {row['task']}, {row['scope']}: {row['detector']} {row['point']:.3f}, {row['short']:.3f} short of "
-        f"1.000 against an interval {row['width']:.3f} wide{widths}; the interval {reach}"
-    )
+    """A headroom row in the words the leaderboard gives its leader's headroom."""
+    scope = f"- {row['task']}, {row['scope']}, {row['detector']} {row['point']:.3f}: "
+    return scope + headroom_text({"aggregated": {KEY: row}}, KEY)
 
 
 def _cell(v) -> str:

@@ -81,7 +81,7 @@ def test_seed_study_records_each_seed_and_tabulates_from_the_records(tmp_path):
             best = max(m["balanced_accuracy"][0] for m in record["metrics"].values())
             assert h["point"] == pytest.approx(best)
         assert h["short"] == pytest.approx(1 - h["point"]) and h["width"] >= 0
-    assert text.count("short of 1.000 against an interval") == len(rooms)
+    assert text.count("short of a perfect balanced accuracy, against an interval") == len(rooms)
 
     data = sorted((tmp_path / "datasets").glob("*/data/**/*.parquet"))
     before = {p: p.stat().st_mtime_ns for p in data}
